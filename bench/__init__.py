@@ -1,13 +1,15 @@
-"""lqgbench's harness: controllers, the one scorer, margins, the runner, store and reports.
+"""lqgbench: the kernel's public names (importing ``bench`` loads the numerical kernel only).
 
 Public API
 ----------
 ``Controller(AK, BK, CK, DK=None, dt=...)``, ``score(problem, controller)``,
-``disk_margin(L, skew=0.0)``; see README.md.
+``disk_margin(L, skew=0.0)``, ``exact_cost``, ``MonteCarlo`` and the exceptions; see README.md.
+The layers (`bench.kernel`, `bench.toolkit`, `bench.harness`, `bench.report`) are described in
+docs/architecture.md.
 """
 
-from bench.controller import Controller
-from bench.errors import (
+from bench.kernel.controller import Controller
+from bench.kernel.errors import (
     InvalidControllerError,
     InvalidDataError,
     InvalidProblemError,
@@ -15,9 +17,9 @@ from bench.errors import (
     MethodError,
     UnknownNameError,
 )
-from bench.margins import disk_margin
-from bench.scoring import Scores, exact_cost, score
-from bench.simulate import MonteCarlo
+from bench.kernel.margins import disk_margin
+from bench.kernel.scoring import Scores, exact_cost, score
+from bench.kernel.simulate import MonteCarlo
 
 __all__ = [
     "Controller",

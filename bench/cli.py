@@ -25,7 +25,16 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from bench.errors import LqgBenchError
+import methods
+import problems
+from bench.harness import runner, suites
+from bench.harness.executors import EXECUTORS, make_executor
+from bench.harness.progress import Progress
+from bench.harness.store import DEFAULT_PATH, Store
+from bench.kernel.errors import InvalidDataError, LqgBenchError
+from bench.report.document import write_report
+from bench.report.export import export
+from bench.report.tables import show
 
 DEFAULT_TIMEOUT_S = 1800.0
 #: Options that do not change any result, left out of the recorded ``command``.
@@ -57,17 +66,11 @@ def recorded_command(argv: Sequence[str]) -> str:
 
 # --------------------------------------------------------------------------- verbs
 def _store(args: argparse.Namespace) -> "Store":  # noqa: F821
-    from bench.store import Store
 
     return Store(args.db)
 
 
 def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench import runner, suites
-    from bench.executors import make_executor
-    from bench.progress import Progress
-    from bench.report import show
-
     suite = suites.get(args.suite)
     overrides: dict[str, list[str]] = {}
     for text in args.param or ():
@@ -79,8 +82,6 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     cells = runner.plan(suite.entries, problems=problems, methods=methods, seeds=seeds, params=overrides,
                         suite=suite.name)
     if not cells:
-        from bench.errors import InvalidDataError
-
         raise InvalidDataError("run", f"suite {suite.name!r} with these filters selects no cells")
     timeout = None if args.timeout == 0 else args.timeout
     executor_name = args.executor or ("serial" if args.jobs == 1 else "local")
@@ -109,11 +110,6 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def cmd_list(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    import methods
-    import problems
-    from bench import suites
-    from bench.executors import EXECUTORS
-
     out = ["Problems (states/inputs/outputs):"]
     for name in problems.names():
         p = problems.get(name)
@@ -125,9 +121,11 @@ def cmd_list(args: argparse.Namespace, argv: Sequence[str]) -> int:
         m = methods.get(name)
         kind = "stochastic" if m.stochastic else "deterministic"
         out.append(f"  {name:<18} {m.access}, {kind}  {m.summary}  [{methods.registry().source(name)}]")
-        params = ", ".join(f"{k}={v!r}" for k, v in m.parameters.items()) or "(none)"
+        declared = m.params()
         grid = ", ".join(f"{k} in {list(v)!r}" for k, v in m.grid.items()) or "(defaults only)"
-        out.append(f"      parameters: {params}")
+        out.extend(f"      {p.describe(k)}" for k, p in declared.items())
+        if not declared:
+            out.append("      parameters: (none)")
         out.append(f"      grid: {grid}")
     broken = [("problem", b) for b in problems.broken()] + [("method", b) for b in methods.broken()]
     out.append("")
@@ -148,9 +146,6 @@ def cmd_list(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def cmd_show(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench import runner
-    from bench.report import show
-
     _require_db(args)
     with _store(args) as store:
         rows = store.rows(problem=runner.parse_names(args.problems), method=runner.parse_names(args.methods))
@@ -159,8 +154,6 @@ def cmd_show(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench.report import write_report
-
     _require_db(args)
     with _store(args) as store:
         rows = store.rows()
@@ -170,9 +163,6 @@ def cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def cmd_export(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench import runner
-    from bench.report import export
-
     _require_db(args)
     with _store(args) as store:
         rows = store.rows(problem=runner.parse_names(args.problems), method=runner.parse_names(args.methods))
@@ -186,8 +176,6 @@ def cmd_export(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def _require_db(args: argparse.Namespace) -> None:
-    from bench.errors import InvalidDataError
-
     if not Path(args.db).is_file():
         raise InvalidDataError("--db", f"no results file {args.db!r} (run `python -m bench run --db {args.db}` first)")
 
@@ -215,9 +203,6 @@ def _seconds(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of ``python -m bench``."""
-    from bench.executors import EXECUTORS
-    from bench.store import DEFAULT_PATH
-
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--db", default=DEFAULT_PATH, metavar="PATH",
                         help=f"results database (SQLite; default ./{DEFAULT_PATH})")

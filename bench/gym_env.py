@@ -12,13 +12,13 @@ documented way to register on demand.) The environment is the partially observed
 the seed (Section II): observation ``y_t = C x_t + v_t``, action ``u_t``, reward
 ``-(x_t' Q x_t + u_t' R u_t)``, process noise ``w ~ N(0, W)`` and sensor noise ``v ~ N(0, V)``,
 ``x_0 = 0``. Episodes never terminate (the problem is an infinite-horizon average); they are
-truncated after ``max_episode_steps``. The dynamics are `bench.rollout.LinearPlant`, the same
+truncated after ``max_episode_steps``. The dynamics are `bench.toolkit.rollout.LinearPlant`, the same
 code as the vectorised rollouts, so a linear policy run here and in
-`bench.rollout.rollout_costs` with the same seed gives the same rewards.
+`bench.toolkit.rollout.rollout_costs` with the same seed gives the same rewards.
 
 `InputPerturbation` multiplies the applied input by ``Delta = diag(1 + delta)``, ``delta_i ~
 U[-b_i, b_i]``, resampled per episode (the seed, Section III-C) or per step, for any agent. The
-reward keeps weighting the agent's commanded action, as `bench.environment.Environment.cost`
+reward keeps weighting the agent's commanded action, as `bench.toolkit.environment.Environment.cost`
 does, and the agent is not told ``Delta``.
 """
 
@@ -30,9 +30,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from bench.errors import InvalidDataError, InvalidProblemError
-from bench.perturbation import perturbation_levels, sample_input_gains
-from bench.rollout import LinearPlant
+import problems as _problems
+from bench.kernel.errors import InvalidDataError, InvalidProblemError
+from bench.toolkit.perturbation import PerturbationLevel
+from bench.toolkit.rollout import LinearPlant
 
 #: Namespace and version of the registered ids: ``lqgbench/<problem>-v0``.
 NAMESPACE = "lqgbench"
@@ -65,8 +66,6 @@ class LqgEnv(gym.Env):
 
     def __init__(self, problem: Any = "doyle", max_steps: int | None = DEFAULT_MAX_STEPS,
                  render_mode: str | None = None) -> None:
-        import problems as _problems
-
         prob = _problems.get(problem) if isinstance(problem, str) else problem
         if render_mode is not None:
             raise InvalidDataError("render_mode", f"LqgEnv renders nothing; got {render_mode!r}")
@@ -147,7 +146,8 @@ class InputPerturbation(gym.Wrapper):
                                           f"{type(env.unwrapped).__name__}")
         if resample not in ("episode", "step"):
             raise InvalidDataError("resample", f"must be 'episode' or 'step', got {resample!r}")
-        self.levels = perturbation_levels(b, env.unwrapped.action_space.shape[0])
+        self.level = PerturbationLevel.of(b, env.unwrapped.action_space.shape[0])
+        self.levels = self.level.levels
         self.resample = resample
         self._rng = np.random.default_rng()
 
@@ -157,7 +157,8 @@ class InputPerturbation(gym.Wrapper):
         return self.env.unwrapped.input_gain
 
     def _draw(self) -> None:
-        self.env.unwrapped.set_input_gain(sample_input_gains(self._rng, self.levels, 1)[0])
+        # every draw is random: no nominal first draw (that rule belongs to the policy searches)
+        self.env.unwrapped.set_input_gain(self.level.draw(self._rng, 1, nominal_first=False)[0])
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
         if seed is not None:
@@ -181,7 +182,6 @@ def register_all() -> list[str]:
 
     Problems with ``D != 0`` are skipped (see `LqgEnv`); `LqgEnv` says why if built directly.
     """
-    import problems as _problems
 
     ids = []
     for name in _problems.names():

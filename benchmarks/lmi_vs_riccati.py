@@ -1,6 +1,6 @@
 """LMI (cvxpy + Clarabel) versus Riccati (slycot sb10dd) H-infinity synthesis: time per plant size.
 
-For each plant: the LMI time of `bench.lmi.min_gamma` (gamma minimisation, rescaled re-solve,
+For each plant: the LMI time of `bench.toolkit.lmi.min_gamma` (gamma minimisation, rescaled re-solve,
 reconstruction: three SDPs), the time of ONE raw sb10dd call at the LMI's gamma * 1.01 (the plain
 baseline, mean of 20), the ratio, and both gammas (sb10dd's by bisection with a closed-loop stability check).
 Plants (LQG-balanced, as the methods use them): the built-in problems' `tradeoff_plant` (weight 1), then random plants of growing order
@@ -15,10 +15,14 @@ import warnings
 import numpy as np
 
 import problems
-from bench import lmi
-from bench.generalized_plant import GeneralizedPlant, lqg_balancing, tradeoff_plant
-from bench.lqg import lqg_solution
-from bench.riccati_reference import sb10dd_gamma
+from bench.kernel.lqg_solution import lqg_solution
+from bench.toolkit import lmi
+from bench.toolkit.generalized_plant import (
+    GeneralizedPlant,
+    lqg_balancing,
+    tradeoff_plant,
+)
+from bench.toolkit.riccati_reference import sb10dd_gamma
 
 warnings.filterwarnings("ignore")
 
@@ -40,7 +44,7 @@ def random_plant(n: int, seed: int) -> GeneralizedPlant:
 
 
 def balanced(P: GeneralizedPlant) -> GeneralizedPlant:
-    """LQG balancing as in `bench.generalized_plant.lqg_balancing`, from the plant's own DAREs."""
+    """LQG balancing as in `bench.toolkit.generalized_plant.lqg_balancing`, from the plant's own DAREs."""
     import scipy.linalg
 
     Pc = scipy.linalg.solve_discrete_are(P.A, P.B2, P.C1.T @ P.C1, P.D12.T @ P.D12)
@@ -61,7 +65,7 @@ def main() -> None:
     for label, P in cases:
         t0 = time.perf_counter()
         try:
-            g_lmi = lmi.min_gamma(P, "current")[0]
+            g_lmi = lmi.min_gamma(P, "current").gamma_opt
         except Exception as exc:  # a failed SDP is reported, not hidden
             print(f"{label:>14} {P.A.shape[0]:>3} LMI failed: {exc}")
             continue

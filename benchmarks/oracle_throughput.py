@@ -1,7 +1,7 @@
-"""Oracle throughput: exact reward + gradient evaluations per second of `bench.oracle.PolicyOracle`.
+"""Oracle throughput: exact reward + gradient evaluations per second of `bench.toolkit.oracle.PolicyOracle`.
 
 Against a plain per-theta loop, run here in the same process on the same ``theta``: for each
-policy, ``bench.oracle.adjoint_gradient`` with ``lyap=scipy.linalg.solve_discrete_lyapunov``
+policy, ``bench.toolkit.oracle.adjoint_gradient`` with ``lyap=scipy.linalg.solve_discrete_lyapunov``
 (one Lyapunov solve for the cost, one extra for the adjoint, then ``dJ/dtheta_i`` by traces;
 seed appendix). Both give the exact ``J(theta)`` and ``dJ/dtheta``; the script prints the largest
 relative difference between them (cost: ``|J1 - J2| / |J2|``; gradient: ``||g1 - g2|| / ||g2||``
@@ -32,8 +32,8 @@ import numpy as np
 import scipy.linalg
 
 import problems
-from bench.oracle import PolicyOracle, adjoint_gradient
-from bench.policies import make
+from bench.toolkit.oracle import PolicyOracle, adjoint_gradient, closed_loop_data
+from bench.toolkit.policies import make
 from methods.rl_search import RLSearch
 
 
@@ -45,7 +45,6 @@ def _box(name: str) -> tuple[np.ndarray, np.ndarray, str, int]:
 def stabilising_thetas(problem: problems.Problem, par, low: np.ndarray, high: np.ndarray, count: int,
                        rng: np.random.Generator) -> np.ndarray:
     """``count`` draws uniform in ``[low, high]`` whose closed loop is Schur (numpy eigenvalues)."""
-    from bench.oracle import closed_loop_data
 
     out: list[np.ndarray] = []
     while len(out) < count:

@@ -20,7 +20,7 @@ import scipy.linalg
 
 import bench
 import problems
-from bench.lqg import lqg_solution
+from bench.kernel.lqg_solution import lqg_solution
 
 
 def doyle_controllers(count: int, rng: np.random.Generator) -> list[bench.Controller]:

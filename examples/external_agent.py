@@ -8,7 +8,7 @@ perturbations, reward differences, step divided by the reward standard deviation
 returns, with common seeds for each +/- pair.
 
 Scoring: the linear part (``umax = inf``) is a `bench.Controller`, scored exactly by
-`bench.score`; the saturating policy is scored by `bench.estimated_margins` (simulation,
+`bench.score`; the saturating policy is scored by `bench.toolkit.estimated_margins` (simulation,
 clearly marked ESTIMATED).
 
 Run:  python examples/external_agent.py --iterations 30
@@ -24,7 +24,12 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
+
+import bench.gym_env  # noqa: E402 - registers lqgbench/<problem>-v0 with Gymnasium
+import problems  # noqa: E402
+from bench import Controller, score  # noqa: E402
+from bench.toolkit.estimated_margins import estimate_margins  # noqa: E402
 
 
 class RecurrentAgent:
@@ -58,7 +63,7 @@ class RecurrentAgent:
             done = term or trunc
         return total
 
-    # the BatchPolicy protocol of bench.estimated_margins, for one theta
+    # the BatchPolicy protocol of bench.toolkit.estimated_margins, for one theta
     def bind(self, theta: np.ndarray) -> "BoundPolicy":
         return BoundPolicy(self, theta)
 
@@ -111,11 +116,6 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--mc-episodes", type=int, default=16, help="episodes of the estimated-margin simulations")
     args = ap.parse_args(argv)
-
-    import bench.gym_env  # noqa: F401 - registers lqgbench/<problem>-v0
-    import problems
-    from bench import Controller, score
-    from bench.estimated_margins import estimate_margins
 
     env_id = bench.gym_env.env_id(args.problem)
     agent, theta, history = train(env_id, args.order, math.inf, args.iterations, args.directions, args.step,

@@ -2,7 +2,7 @@
 
 Public API
 ----------
-``get(name)`` returns a `bench.method.Method` instance; ``names()`` lists them, plugins included
+``get(name)`` returns a `bench.toolkit.method.Method` instance; ``names()`` lists them, plugins included
 (entry-point group ``lqgbench.methods``). A built-in is a module here defining ``ENTRY``.
 """
 
@@ -10,14 +10,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from bench.method import Method
-from bench.registry import Broken, Registry
+from bench.kernel.registry import Broken, Registry
+from bench.toolkit.method import Method
 
 
 def _validate(obj: Any) -> tuple[str, Method]:
     method = obj() if isinstance(obj, type) else obj
     if not isinstance(method, Method):
-        raise TypeError(f"expected a bench.method.Method subclass or instance, got {type(method).__name__}")
+        raise TypeError(f"expected a bench.toolkit.method.Method subclass or instance, got {type(method).__name__}")
     if not method.name:
         raise TypeError(f"{type(method).__name__} has no name")
     if method.access not in ("model-based", "model-free"):
@@ -32,7 +32,7 @@ _REGISTRY: Registry[Method] = Registry("method", "methods", "lqgbench.methods", 
 
 
 def get(name: str) -> Method:
-    """Return the method called ``name`` (`bench.errors.UnknownNameError` lists the known ones)."""
+    """Return the method called ``name`` (`bench.kernel.errors.UnknownNameError` lists the known ones)."""
     return _REGISTRY.get(name)
 
 

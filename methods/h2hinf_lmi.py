@@ -1,6 +1,6 @@
 """Mixed H2/H-infinity LMI: least LQG-cost bound subject to a disk-margin target at the plant input.
 
-Minimise ``trace(Z) >= ||T_zw||_2^2`` (the LQG cost of `bench.generalized_plant.h2_channel`) subject
+Minimise ``trace(Z) >= ||T_zw||_2^2`` (the LQG cost of `bench.toolkit.generalized_plant.h2_channel`) subject
 to ``||S_i - I/2||_inf <= 1/alpha_t`` (`disk_channel`), with ``alpha_t = 2 (m_d - 1)/(m_d + 1)``
 from the target ``m_d`` (seed: ``m_d = (2 + alpha)/(2 - alpha)``). Both constraints share one
 closed-loop Lyapunov variable (Scherer, Gahinet & Chilali 1997), which makes the design
@@ -28,11 +28,14 @@ from typing import Any, ClassVar, Mapping
 import cvxpy as cp
 import numpy as np
 
-from bench import lmi
-from bench.errors import InvalidDataError, MethodError
-from bench.generalized_plant import disk_channel, h2_channel, lqg_balancing
-from bench.lti import is_schur
-from bench.method import ModelBasedMethod, Synthesis
+from bench.kernel.errors import MethodError
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.lti import is_schur
+from bench.kernel.scoring import score
+from bench.toolkit import lmi
+from bench.toolkit.generalized_plant import disk_channel, h2_channel, lqg_balancing
+from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
+from bench.toolkit.parameters import Param
 
 _SCALINGS = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
 _BALANCE = True
@@ -59,8 +62,6 @@ def largest_disk_margin(problem: Any, form: str = "delayed") -> dict[str, float]
     if is_schur(problem.A, margin=1e-9):  # K = 0 needs a strictly stable plant, not a sampled integrator
         out = {"m_d_max": math.inf, "m_d_max_attained": math.inf, "m_d_max_status": "stable plant"}
     else:
-        from bench.scoring import score
-
         P = disk_channel(problem)
         v = lmi.variables(P, form)
         g = cp.Variable()
@@ -86,22 +87,23 @@ class H2HinfLmi(ModelBasedMethod):
     """Least LQG-cost bound subject to a plant-input disk-margin target (mixed H2/H-infinity LMI)."""
 
     name: ClassVar[str] = "h2hinf-lmi"
+    series: ClassVar[Series] = Series(split_by=("form",))
     summary: ClassVar[str] = "mixed H2/H-inf LMI: min LQG cost bound s.t. ||S_i - I/2|| <= 1/alpha(m_d target)"
-    parameters: ClassVar[Mapping[str, Any]] = {"m_d": 1.2, "form": "delayed"}
+    parameters: ClassVar[Mapping[str, Param]] = {
+        "m_d": Param(1.2, "target disk margin m_d at the plant input (gain factor)",
+                     low=1.0, low_open=True, high=math.inf),
+        "form": Param("delayed", "controller form: delayed (DK = 0) or current (DK free)", choices=lmi.FORMS),
+    }
     grid: ClassVar[Mapping[str, Any]] = {"m_d": (1.05, 1.1, 1.2, 1.4, 1.7, 2.0, 3.0)}
     stochastic: ClassVar[bool] = False
 
     def synthesize(self, problem: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
-        from bench.scoring import score
-
-        target = float(params["m_d"])
-        form = str(params["form"])
-        if not target > 1.0:
-            raise InvalidDataError("m_d", f"the disk-margin target must be > 1, got {target!r}")
+        params = self.validate(params)  # kinds and ranges of the declarations above
+        target = params["m_d"]
+        form = params["form"]
         alpha_t = alpha_of(target)
         # 0.1% inside the target so that solver tolerance cannot leave the scored margin below it.
         gamma_t = (1.0 / alpha_t) * (1.0 - 1e-3) if math.isfinite(target) else 0.5
-        from bench.lqg import lqg_solution
 
         j_ref = lqg_solution(problem).cost
         # The H2 channel is normalised by sqrt(J_lqg). Scaling d by c and e by 1/c leaves
@@ -140,7 +142,8 @@ class H2HinfLmi(ModelBasedMethod):
         info = {"cost_bound": bound, "alpha_target": alpha_t, "gamma_target": gamma_t, "form": form,
                 "disk_scaling": c_best, "sdp_status": status}
         info.update(largest_disk_margin(problem, form))
-        return Synthesis(controller=K, iterations=iters, converged=True, info=info)
+        return Synthesis(controller=K, iterations=iters, converged=status == cp.OPTIMAL,
+                         solver_status=f"{status} (disk scaling {c_best:g})", info=info)
 
 
 ENTRY = H2HinfLmi

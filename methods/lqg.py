@@ -2,7 +2,7 @@
 
 Two discrete algebraic Riccati equations give the LQR gain ``K`` and the predictor Kalman gain
 ``L``; the controller is the delayed form ``xh+ = (A - B K - L C) xh + L y``, ``u = -K xh``.
-The numbers come from `bench.lqg.lqg_solution` (python-control's ``dlqr`` / ``dlqe``), the same
+The numbers come from `bench.kernel.lqg_solution.lqg_solution` (python-control's ``dlqr`` / ``dlqe``), the same
 solution the scorer uses for ``cost_ratio``.
 """
 
@@ -10,14 +10,15 @@ from __future__ import annotations
 
 from typing import Any, ClassVar, Mapping
 
-from bench.lqg import lqg_solution
-from bench.method import ModelBasedMethod, Synthesis
+from bench.kernel.lqg_solution import lqg_solution
+from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
 
 
 class LQG(ModelBasedMethod):
     """Optimal delayed-form LQG controller (no parameters)."""
 
     name: ClassVar[str] = "lqg"
+    series: ClassVar[Series] = Series(reference=True)
     summary: ClassVar[str] = "optimal LQG: LQR gain + predictor Kalman filter (two DAREs)"
     parameters: ClassVar[Mapping[str, Any]] = {}
     grid: ClassVar[Mapping[str, Any]] = {}
@@ -25,7 +26,7 @@ class LQG(ModelBasedMethod):
 
     def synthesize(self, problem: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
         sol = lqg_solution(problem)
-        return Synthesis(controller=sol.controller, iterations=1, converged=True,
+        return Synthesis(controller=sol.controller, iterations=1, converged=None, solver_status="closed-form",
                          info={"K": sol.K.tolist(), "L": sol.L.tolist()})
 
 

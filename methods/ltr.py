@@ -16,7 +16,7 @@ process noise, ``q = 0`` is LQG. As ``q -> inf``:
   sensitivity is ``S_LQR (I + z^-1 K B)``: recovery is only as good as ``K B`` is small (derived
   in docs/baselines.md and checked numerically in tests/test_ltr.py).
 
-Gains come from python-control's ``dlqr`` (via `bench.lqg.lqg_solution`) and ``dlqe``.
+Gains come from python-control's ``dlqr`` (via `bench.kernel.lqg_solution.lqg_solution`) and ``dlqe``.
 """
 
 from __future__ import annotations
@@ -25,10 +25,11 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from bench.controller import Controller
-from bench.errors import InvalidDataError, MethodError
-from bench.lqg import lqg_solution
-from bench.method import ModelBasedMethod, Synthesis
+from bench.kernel.controller import Controller
+from bench.kernel.errors import InvalidDataError, MethodError
+from bench.kernel.lqg_solution import lqg_solution
+from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
+from bench.toolkit.parameters import Param
 
 FORMS = ("delayed", "current")
 
@@ -59,15 +60,20 @@ class LTR(ModelBasedMethod):
     """LQG with a Kalman filter for fictitious input noise (input-side loop-transfer recovery)."""
 
     name: ClassVar[str] = "ltr"
+    series: ClassVar[Series] = Series(split_by=("form",))
     summary: ClassVar[str] = "loop-transfer recovery at the plant input (fictitious noise q^2 B B'), delayed or current form"
-    parameters: ClassVar[Mapping[str, Any]] = {"q": 10.0, "form": "delayed"}
+    parameters: ClassVar[Mapping[str, Param]] = {
+        "q": Param(10.0, "fictitious input noise relative to the process noise (0: LQG)",
+                   low=0.0),
+        "form": Param("delayed", "predictor u = -K xhat(t|t-1), or current estimator",
+                      choices=FORMS),
+    }
     grid: ClassVar[Mapping[str, Any]] = {"q": (0.0, 1.0, 10.0, 100.0, 1000.0)}
     stochastic: ClassVar[bool] = False
 
     def synthesize(self, problem: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
-        form = str(params["form"])
-        if form not in FORMS:
-            raise InvalidDataError("form", f"must be one of {FORMS}, got {form!r}")
+        params = self.validate(params)  # kinds and ranges of the declarations above
+        form = params["form"]
         if np.any(problem.D):
             raise MethodError("LTR supports strictly proper plants (D = 0) only")
         K, M, _ = ltr_gains(problem, float(params["q"]))
@@ -80,7 +86,8 @@ class LTR(ModelBasedMethod):
             I_MC = np.eye(A.shape[0]) - M @ C
             ABK = A - B @ K
             ctrl = Controller(AK=ABK @ I_MC, BK=ABK @ M, CK=-K @ I_MC, DK=-K @ M, dt=problem.Ts)
-        return Synthesis(controller=ctrl, iterations=1, converged=True, info={"form": form})
+        return Synthesis(controller=ctrl, iterations=1, converged=None, solver_status="closed-form",
+                         info={"form": form})
 
 
 ENTRY = LTR

@@ -49,40 +49,47 @@ from typing import Any, ClassVar, Mapping, Sequence
 
 import numpy as np
 
-from bench.environment import EnvSpec
-from bench.errors import InvalidDataError, MethodError
-from bench.method import ModelFreeMethod, Synthesis, coerce_levels, int_param
-from bench.policies import search_box, search_defaults, search_form
-from bench.perturbation import perturbation_levels, sample_input_gains
+from bench.kernel.errors import InvalidDataError, MethodError
+from bench.toolkit.environment import EnvSpec
+from bench.toolkit.method import ModelFreeMethod, Series, Synthesis
+from bench.toolkit.parameters import Param
+from bench.toolkit.perturbation import PerturbationLevel
+from bench.toolkit.policies import KINDS, search_box, search_defaults, search_form
+
 
 class RlRollout(ModelFreeMethod):
     """Policy search by Algorithm 1 with two-point zeroth-order gradients from rollouts."""
 
     name: ClassVar[str] = "rl-rollout"
+    series: ClassVar[Series] = Series(split_by=("b",), style="points")
     summary: ClassVar[str] = ("seed Algorithm 1 from rollouts only: random inits in a box, antithetic "
                               "two-point (ARS) gradient steps with common random numbers, keep the best")
-    parameters: ClassVar[Mapping[str, Any]] = {
-        "b": 0.0,                   # input perturbation level(s), Delta = 1 + U[-b, b] per episode
-        "n_init": 16,               # N_ri
-        "n_steps": 30,              # N_ga
-        "parametrisation": "auto",  # as rl-search: companion (SISO) / block-companion (MIMO)
-        "order": 0,                 # 0: 2 x outputs
-        "box_low": (),              # search box; per-problem defaults are rl-search's (the seed's)
-        "box_high": (),
-        "step_size": 0.5,           # on log J, box-normalised coordinates
-        "max_step": 0.1,            # trust region on one step, box-normalised coordinates
-        "backtracks": 4,            # step lengths tried per step: p, p/2, p/4, ... (and no step)
-        "directions": 2,            # N antithetic pairs per gradient estimate
-        "radius": 0.01,             # nu, smoothing radius, box-normalised coordinates
-        "episodes": 4,              # episodes per point during the search
-        "episode_steps": 1000,      # averaged steps per episode during the search
-        "burn_in": 500,             # steps simulated before averaging (episodes start at x0 = 0)
-        "screen_episodes": 4,       # nominal episodes per initial draw
-        "max_draws": 200,           # initial draws screened per search before giving up
-        "final_episodes": 32,       # Algorithm 1 step 9: episodes for the final reward estimate
-        "final_steps": 24000,       # ... and their length (long, so that slow divergence shows)
-        "growth": 2.0,              # an episode diverged if a later block costs > growth x an earlier
-        "growth_z": 3.0,            # final nominal screen: one-sided t statistic on log block ratios
+    parameters: ClassVar[Mapping[str, Param]] = {
+        "b": PerturbationLevel.parameter(0.0, "input perturbation Delta_i = 1 + U[-b_i, b_i], per episode"),
+        "n_init": Param(16, "searches: initial policies kept after the screen (N_ri)", low=1),
+        "n_steps": Param(30, "gradient steps per search (N_ga)", low=1),
+        "parametrisation": Param("auto", "policy form, auto by size",
+                                 choices=("auto",) + KINDS),
+        "order": Param(0, "controller order (0: 2 x outputs)", low=0),
+        "box_low": Param((), "lower corner of the search box (empty: generic box)"),
+        "box_high": Param((), "upper corner of the search box (empty: generic box)"),
+        "step_size": Param(0.5, "step on log J, box-normalised coordinates", low=0.0, low_open=True),
+        "max_step": Param(0.1, "trust region on one step, box-normalised coordinates", low=0.0, low_open=True),
+        "backtracks": Param(4, "step lengths tried per step: p, p/2, p/4, ... (and no step)", low=1),
+        "directions": Param(2, "antithetic direction pairs per gradient estimate (N)", low=1),
+        "radius": Param(0.01, "smoothing radius nu, box-normalised coordinates", low=0.0, low_open=True),
+        "episodes": Param(4, "episodes per point during the search", low=1),
+        "episode_steps": Param(1000, "averaged steps per search episode (a multiple of 4)", low=1),
+        "burn_in": Param(500, "steps simulated before averaging (episodes start at x0 = 0)", low=0),
+        "screen_episodes": Param(4, "nominal episodes per initial draw", low=1),
+        "max_draws": Param(200, "initial draws screened per search before giving up", low=1),
+        "final_episodes": Param(32, "episodes for the final reward estimate (Algorithm 1 step 9)", low=1),
+        "final_steps": Param(24000, "steps per final episode (a multiple of 4; long)",
+                             low=1),
+        "growth": Param(2.0, "an episode diverged if a later block costs > growth x an earlier one",
+                        low=0.0, low_open=True),
+        "growth_z": Param(3.0, "final nominal screen: one-sided t statistic on log block ratios",
+                          low=0.0, low_open=True),
     }
     grid: ClassVar[Mapping[str, Sequence[Any]]] = {"b": (0.0, 0.4)}
     stochastic: ClassVar[bool] = True
@@ -91,22 +98,20 @@ class RlRollout(ModelFreeMethod):
         # the same policy form and search box as rl-search (the seed's, where it gives one)
         return search_defaults(problem_name)
 
-    def coerce(self, key: str, text: str) -> Any:
-        # b: one level for every input channel, or one per channel as "0.1;0.2"
-        return coerce_levels(key, text) if key == "b" else super().coerce(key, text)
-
     def synthesize(self, env: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
+        params = self.validate(params)  # kinds and ranges of the declarations above
         spec: EnvSpec = env.spec
         m, p = spec.n_inputs, spec.n_outputs
         par = search_form(params["parametrisation"], params["order"], m, p)
         low, high = search_box(params["box_low"], params["box_high"], par)
-        levels = perturbation_levels(params["b"], m)
-        pert = levels if np.any(levels > 0) else None
-        ints = {k: int_param(params, k) for k in ("n_init", "n_steps", "backtracks", "directions", "episodes",
-                                             "episode_steps", "screen_episodes", "max_draws", "final_episodes",
-                                             "final_steps")}
-        burn = int_param(params, "burn_in", minimum=0)
-        alpha, nu, max_step, growth, z = (_positive(params, k) for k in
+        level = PerturbationLevel.of(params["b"], m)  # one level per input channel
+        levels = level.levels
+        pert = level if level.active else None
+        ints = {k: params[k] for k in ("n_init", "n_steps", "backtracks", "directions", "episodes",
+                                       "episode_steps", "screen_episodes", "max_draws", "final_episodes",
+                                       "final_steps")}
+        burn = params["burn_in"]
+        alpha, nu, max_step, growth, z = (params[k] for k in
                                           ("step_size", "radius", "max_step", "growth", "growth_z"))
         T, E = ints["episode_steps"], ints["episodes"]
         if T % 4 or ints["final_steps"] % 4:
@@ -124,8 +129,7 @@ class RlRollout(ModelFreeMethod):
             used += len(ctrls) * episodes * (burn + steps)
             gains = None
             if perturbed and pert is not None:  # Delta per episode; episode 0 nominal (as rl-search)
-                gains = sample_input_gains(rng, pert, episodes)
-                gains[0] = 1.0
+                gains = pert.draw(rng, episodes, nominal_first=True)
             return env.rollout(ctrls, episodes=episodes, steps=steps, burn_in=burn, blocks=4,
                                seed=int(rng.integers(2**63)), input_gain=gains)
 
@@ -199,18 +203,13 @@ class RlRollout(ModelFreeMethod):
             iterations=ints["n_steps"],
             evaluations=used,
             converged=None,
+            solver_status=f"budget: {int(params['n_steps'])} gradient steps from {n} searches; "
+                          f"{int(nominal_ok.sum())} passed the final stability screen",
             info={"theta": theta.tolist(), "estimated_cost": float(J[best]), "diverged_episodes": int(U[best]),
                   "final_estimates": J.tolist(), "searches": n, "initial_draws": drawn,
                   "passed_final_screen": int(nominal_ok.sum()), "dropped_directions": dropped,
                   "env_steps": used, "parametrisation": par.name, "b": levels.tolist()},
         )
-
-
-def _positive(params: Mapping[str, Any], key: str) -> float:
-    value = float(params[key])
-    if not (math.isfinite(value) and value > 0):
-        raise InvalidDataError(key, f"must be a positive number, got {params[key]!r}")
-    return value
 
 
 ENTRY = RlRollout

@@ -1,6 +1,6 @@
 """``rl-search``: the seed's policy search (Algorithm 1) with input perturbations (Section III-C).
 
-Model-free: the method sees only the `bench.environment.Environment` (sizes, sample time and the
+Model-free: the method sees only the `bench.toolkit.environment.Environment` (sizes, sample time and the
 exact cost/gradient oracle ``env.policy_cost``); it never imports ``problems``.
 
 Algorithm (Venkataraman & Seiler, Algorithm 1, vectorised across initialisations)
@@ -46,12 +46,13 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from bench.errors import InvalidDataError, MethodError
-from bench.method import ModelFreeMethod, Synthesis, coerce_levels, int_param
-from bench.perturbation import perturbation_levels
-from bench.policies import search_box, search_defaults, search_form
+from bench.kernel.errors import MethodError
+from bench.toolkit.method import ModelFreeMethod, Series, Synthesis
+from bench.toolkit.parameters import Param
+from bench.toolkit.perturbation import PerturbationLevel
+from bench.toolkit.policies import KINDS, search_box, search_defaults, search_form
 
-# The seed's step sizes for its two problems (forms and boxes: `bench.policies.SEED_SEARCH`).
+# The seed's step sizes for its two problems (forms and boxes: `bench.toolkit.policies.SEED_SEARCH`).
 _SEED_STEP = {"doyle": 1e-6, "flexible": 1e-2}
 # On the other built-ins most of the generic box stabilises (stable or benign plants) and every
 # stabilising draw becomes a chain, so fewer draws give the same coverage at a tenth of the work.
@@ -64,20 +65,25 @@ class RLSearch(ModelFreeMethod):
     """Random-initialisation gradient descent on the exact LQG cost of a fixed-order policy."""
 
     name: ClassVar[str] = "rl-search"
+    series: ClassVar[Series] = Series(split_by=("b",), style="points")
     summary: ClassVar[str] = "seed Algorithm 1: random init in a box + gradient steps, input perturbations"
-    parameters: ClassVar[Mapping[str, Any]] = {
-        "b": 0.0,
-        "n_init": 10000,
-        "n_steps": 100,
-        "step": 1e-6,
-        "step_rule": "backtracking",
-        "n_pert": 10,
-        "perturbation": "episode",
-        "order": 0,
-        "parametrisation": "auto",
-        "box_low": (),
-        "box_high": (),
-        "scale": "box",
+    parameters: ClassVar[Mapping[str, Param]] = {
+        "b": PerturbationLevel.parameter(0.0),
+        "n_init": Param(10000, "initial policies drawn uniformly in the box (N_ri)", low=1),
+        "n_steps": Param(100, "gradient steps per chain (N_ga)", low=1),
+        "step": Param(1e-6, "step size (backtracking: initial per-chain step)", low=0.0, low_open=True),
+        "step_rule": Param("backtracking", "fixed step, or backtracking (accept if lower)",
+                           choices=_RULES),
+        "n_pert": Param(10, "perturbed plants per evaluation (quadrature: points per channel)", low=1),
+        "perturbation": Param("episode", "model of Delta (docs/rl-search.md)",
+                              choices=_PERTURBATIONS),
+        "order": Param(0, "controller order (0: 2 x outputs)", low=0),
+        "parametrisation": Param("auto", "policy form, auto by size",
+                                 choices=("auto",) + KINDS),
+        "box_low": Param((), "lower corner of the search box H (empty: generic box)"),
+        "box_high": Param((), "upper corner of the search box H (empty: generic box)"),
+        "scale": Param("box", "step preconditioner: box-normalised coordinates, or plain gradient",
+                       choices=("box", "none")),
     }
     grid: ClassVar[Mapping[str, Any]] = {"b": (0.0, 0.2, 0.4)}
     stochastic: ClassVar[bool] = True
@@ -87,33 +93,23 @@ class RLSearch(ModelFreeMethod):
             return {**search_defaults(problem_name), "step": _SEED_STEP[problem_name]}
         return {"n_init": _GENERIC_N_INIT}
 
-    def coerce(self, key: str, text: str) -> Any:
-        # b: one level for every input channel, or one per channel as "0.1;0.2"
-        return coerce_levels(key, text) if key == "b" else super().coerce(key, text)
-
     # ------------------------------------------------------------------ synthesis
     def synthesize(self, env: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
+        params = self.validate(params)  # kinds and ranges of the declarations above
         spec = env.spec
         m, p = spec.n_inputs, spec.n_outputs
         par = search_form(params["parametrisation"], params["order"], m, p)
         low, high = search_box(params["box_low"], params["box_high"], par)
-        b = perturbation_levels(params["b"], m)
-        n_init, n_steps, n_pert = (int_param(params, k) for k in ("n_init", "n_steps", "n_pert"))
-        if params["step_rule"] not in _RULES:
-            raise InvalidDataError("step_rule", f"must be one of {_RULES}, got {params['step_rule']!r}")
-        if params["perturbation"] not in _PERTURBATIONS:
-            raise InvalidDataError("perturbation", f"must be one of {_PERTURBATIONS}, got {params['perturbation']!r}")
-        if params["scale"] not in ("box", "none"):
-            raise InvalidDataError("scale", f"must be 'box' or 'none', got {params['scale']!r}")
+        level = PerturbationLevel.of(params["b"], m)  # one level per input channel
+        b = level.levels
+        n_init, n_steps, n_pert = params["n_init"], params["n_steps"], params["n_pert"]
         # Diagonal preconditioner: 'box' steps in coordinates normalised by the box widths
         # (theta_k / w_k), 'none' is the seed's plain gradient step.
         width = np.where(high > low, high - low, 1.0)
         precond = (width / width.max()) ** 2 if params["scale"] == "box" else np.ones(par.n_theta)
-        step = float(params["step"])
-        if not step > 0:
-            raise InvalidDataError("step", f"must be > 0, got {step!r}")
+        step = params["step"]
         rng = np.random.default_rng(seed)
-        sampler = _Sampler(params["perturbation"], b, n_pert, rng)
+        sampler = _Sampler(params["perturbation"], level, n_pert, rng)
         start_evals = env.evaluations
 
         def objective(th: np.ndarray, gradient: bool, draw: _Draw) -> tuple[np.ndarray, np.ndarray | None]:
@@ -206,6 +202,8 @@ class RLSearch(ModelFreeMethod):
             iterations=n_steps,
             evaluations=env.evaluations - start_evals,
             converged=None,
+            solver_status=f"budget: {int(params['n_steps'])} gradient steps ({params['step_rule']}) from "
+                          f"{n_stable} starting chains; {int((unstable == 0).sum())} finite at the end",
             info={"stabilising_inits": n_stable, "nominally_stabilising_inits": n_nominal, "n_init": n_init,
                   "theta": theta[best].tolist(), "objective": J_best, "parametrisation": par.name,
                   "final_unstable_samples": int(unstable[best]),
@@ -220,14 +218,14 @@ _Draw = tuple[np.ndarray, np.ndarray, np.ndarray]
 class _Sampler:
     """Perturbation samples for one evaluation: input gains (S, m), step variances (S, m), weights (S,)."""
 
-    def __init__(self, kind: str, b: np.ndarray, n_pert: int, rng: np.random.Generator) -> None:
-        self.kind, self.b, self.n, self.rng = kind, b, n_pert, rng
-        m = b.size
-        self.random = kind in ("episode", "disk") and bool(np.any(b > 0)) and n_pert > 1
-        if not np.any(b > 0):
+    def __init__(self, kind: str, level: PerturbationLevel, n_pert: int, rng: np.random.Generator) -> None:
+        self.kind, self.level, self.n, self.rng = kind, level, n_pert, rng
+        b, m = level.levels, level.n_channels
+        self.random = kind in ("episode", "disk") and level.active and n_pert > 1
+        if not level.active:
             self.fixed = (np.ones((1, m)), np.zeros((1, m)), np.ones(1))
         elif kind == "step":
-            self.fixed = (np.ones((1, m)), (b ** 2 / 3.0)[None], np.ones(1))
+            self.fixed = (np.ones((1, m)), level.step_variance()[None], np.ones(1))
         elif kind == "quadrature":
             x, w = np.polynomial.legendre.leggauss(n_pert)
             grids = np.meshgrid(*[1.0 + bi * x for bi in b], indexing="ij")
@@ -240,13 +238,11 @@ class _Sampler:
     def draw(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if not self.random:
             return self.fixed
-        m = self.b.size
+        # the nominal plant is always one of the samples (the first)
         if self.kind == "episode":
-            gains = 1.0 + self.rng.uniform(-self.b, self.b, size=(self.n, m))
+            gains = self.level.draw(self.rng, self.n, nominal_first=True)
         else:  # disk: Delta ~ U[1/m_d, m_d], m_d = 1 + b
-            md = 1.0 + self.b
-            gains = self.rng.uniform(1.0 / md, md, size=(self.n, m))
-        gains[0] = 1.0  # the nominal plant is always one of the samples
+            gains = self.level.draw_disk(self.rng, self.n, nominal_first=True)
         return gains, np.zeros_like(gains), np.full(self.n, 1.0 / self.n)
 
 

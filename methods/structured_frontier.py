@@ -1,19 +1,19 @@
 """``structured-frontier``: least exact LQG cost of a fixed-order policy subject to a disk-margin target.
 
-The model-based twin of ``rl-search``: the same policy parametrisation (`bench.policies`), the
+The model-based twin of ``rl-search``: the same policy parametrisation (`bench.toolkit.policies`), the
 same per-problem search box (``rl-search``'s defaults), but the plant is known, so the
 margin-constrained problem is solved directly instead of being approached through input
 perturbations:
 
-    minimise   J(theta)                          (exact LQG cost, `bench.oracle.PolicyOracle`)
+    minimise   J(theta)                          (exact LQG cost, `bench.toolkit.oracle.PolicyOracle`)
     subject to ||S_i(theta) - I/2||_inf <= 1/alpha_t,   alpha_t = 2 (m_d - 1)/(m_d + 1),
                rho(Acl(theta)) <= 1 - 1e-6,
 
-``S_i`` the sensitivity at the plant input (`bench.scoring.input_sensitivity`) and ``m_d`` the
+``S_i`` the sensitivity at the plant input (`bench.kernel.scoring.input_sensitivity`) and ``m_d`` the
 target (seed: ``m_d = (2 + alpha)/(2 - alpha)``). The symmetric disk margin is
 ``alpha = 1/||S_i - I/2||_inf``, so the constraint is exactly ``alpha(theta) >= alpha_t``; for
 several inputs it bounds the unstructured norm, which is a lower bound on the scorer's
-all-channels-at-once margin (`bench.margins.multiloop_disk_margin`), so the scored target is
+all-channels-at-once margin (`bench.kernel.margins.multiloop_disk_margin`), so the scored target is
 still met.
 
 Algorithm (what was measured to work; see docs/baselines.md)
@@ -26,7 +26,7 @@ Algorithm (what was measured to work; see docs/baselines.md)
    ``1 - alpha_c |S_i(e^{j w_k}) - I/2| >= 0`` (largest singular value for several inputs) on a
    frequency set ``{w_k}``: a coarse grid (linear and logarithmic in ``w Ts`` on ``(0, pi]``)
    plus, after each SLSQP solve, the exact peak frequency of the result found by
-   `bench.lti.hinf_norm`; SLSQP is re-run from the result until the exact margin meets the target
+   `bench.kernel.lti.hinf_norm`; SLSQP is re-run from the result until the exact margin meets the target
    (at most ``_ROUNDS`` rounds). ``alpha_c = alpha_t (1 + 1e-6)`` so that SLSQP's own constraint
    tolerance cannot leave the exact margin below target. Constraint gradients are exact:
    ``dS = dUx X + Y dBd + Y dAcl X`` with ``X = (zI - Acl)^-1 Bd``, ``Y = Ux (zI - Acl)^-1``; the
@@ -34,7 +34,7 @@ Algorithm (what was measured to work; see docs/baselines.md)
    central differences, which are exact for quadratics. Stability: ``rho(Acl) <= 1 - 1e-6`` with
    the eigenvalue-perturbation gradient, and an unstable trial point gets a large objective so
    the line search backs off.
-3. Every local solution is re-checked by the exact margin (`bench.margins.sensitivity_disk_margin`
+3. Every local solution is re-checked by the exact margin (`bench.kernel.margins.sensitivity_disk_margin`
    via the scorer's sensitivity); the cheapest one meeting ``alpha >= alpha_t`` is returned, after
    a final `bench.score` check (``m_d >= target (1 - 1e-9)``); if no start reaches the target the
    run fails with `MethodError` (a failed row, e.g. a target above the fixed-order optimum).
@@ -52,9 +52,20 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from bench.errors import InvalidDataError, MethodError
-from bench.method import ModelBasedMethod, Synthesis, int_param
-from bench.policies import Parametrisation, search_box, search_defaults, search_form
+from bench.kernel.errors import MethodError
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.margins import sensitivity_disk_margin
+from bench.kernel.scoring import closed_loop, score
+from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
+from bench.toolkit.oracle import PolicyOracle
+from bench.toolkit.parameters import Param
+from bench.toolkit.policies import (
+    KINDS,
+    Parametrisation,
+    search_box,
+    search_defaults,
+    search_form,
+)
 
 # Tightening of the constraint relative to the target (absorbs SLSQP's feasibility tolerance).
 _TIGHTEN = 1e-6
@@ -88,9 +99,6 @@ class _Loop:
     """Closed-loop quantities of one parametrised policy: cost, sensitivity peaks, their gradients."""
 
     def __init__(self, problem: Any, par: Parametrisation) -> None:
-        from bench.lqg import lqg_solution
-        from bench.oracle import PolicyOracle
-
         self.problem, self.par = problem, par
         self.oracle = PolicyOracle(problem, par, jit=False)
         self.j_lqg = lqg_solution(problem).cost
@@ -98,8 +106,6 @@ class _Loop:
         self._fit_polynomial()
 
     def _interconnect(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        from bench.scoring import closed_loop
-
         cl = closed_loop(self.problem, self.par.controller(theta, self.problem.Ts))
         return cl.Acl, cl.Bd_cl, cl.Ux
 
@@ -145,7 +151,7 @@ class _Loop:
         return tuple(out)
 
     def parts(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Acl, Bd, Ux)`` of the scorer's interconnection (`bench.scoring.closed_loop`); ``S_i = Ux R Bd + I``."""
+        """``(Acl, Bd, Ux)`` of the scorer's interconnection (`bench.kernel.scoring.closed_loop`); ``S_i = Ux R Bd + I``."""
         return self._split(self._flat(np.asarray(theta, dtype=float)))  # type: ignore[return-value]
 
     def d_parts(self, theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -205,7 +211,6 @@ class _Loop:
 
     def exact_alpha(self, theta: np.ndarray) -> tuple[float, float]:
         """Exact disk size ``1/||S_i - I/2||_inf`` (0 if unstable) and the peak's normalised frequency."""
-        from bench.margins import sensitivity_disk_margin
 
         Acl, Bd, Ux = self.parts(theta)
         if np.max(np.abs(np.linalg.eigvals(Acl))) >= 1.0:
@@ -322,14 +327,14 @@ def _solve_start(loop: _Loop, theta0: np.ndarray, centre: np.ndarray, width: np.
 
     if phase1:
         record(u)
-    status, rounds = "", 0
+    status, success, rounds = "", False, 0
     alpha, w_peak = 0.0, math.nan
     for rounds in range(1, _ROUNDS + 1):
         con = _sensitivity_constraints(loop, to_theta, width, freqs, alpha_t * (1.0 + tighten))
         res = scipy.optimize.minimize(objective, u, jac=True, method="SLSQP", constraints=[con],
                                       options={"maxiter": maxiter, "ftol": 1e-10})
         iterations += int(res.nit)
-        status = str(res.message)
+        status, success = str(res.message), bool(res.success)
         u = res.x
         alpha, w_peak = record(u)
         if alpha >= alpha_t or not math.isfinite(w_peak):
@@ -345,28 +350,32 @@ def _solve_start(loop: _Loop, theta0: np.ndarray, centre: np.ndarray, width: np.
             freqs = np.unique(np.concatenate([freqs, [w_peak], cluster]))
     if best:
         return {**best, "feasible": True, "iterations": iterations, "rounds": rounds, "status": status,
-                "n_freqs": int(freqs.size), "phase1": phase1}
+                "success": success, "n_freqs": int(freqs.size), "phase1": phase1}
     theta = to_theta(u)
     J, _ = loop.cost(theta)
     return {"theta": theta, "J": J, "alpha": alpha, "feasible": False, "iterations": iterations,
-            "rounds": rounds, "status": status, "n_freqs": int(freqs.size), "phase1": phase1}
+            "rounds": rounds, "status": status, "success": success, "n_freqs": int(freqs.size),
+            "phase1": phase1}
 
 
 class StructuredFrontier(ModelBasedMethod):
     """Fixed-order policy of least exact LQG cost with disk margin >= target (multi-start SLSQP)."""
 
     name: ClassVar[str] = "structured-frontier"
+    series: ClassVar[Series] = Series()
     summary: ClassVar[str] = "rl-search's fixed-order policy form: min exact LQG cost s.t. disk margin >= m_d (SLSQP)"
-    parameters: ClassVar[Mapping[str, Any]] = {
-        "m_d": 1.2,
-        "n_starts": 4,
-        "n_screen": 10000,
-        "order": 0,
-        "parametrisation": "auto",
-        "box_low": (),
-        "box_high": (),
-        "maxiter": 200,
-        "n_freq": 128,
+    parameters: ClassVar[Mapping[str, Param]] = {
+        "m_d": Param(1.2, "target disk margin m_d at the plant input (gain factor)",
+                     low=1.0, low_open=True, high=math.inf),
+        "n_starts": Param(4, "SLSQP starts (the first stabilising draws)", low=1),
+        "n_screen": Param(10000, "policies drawn uniformly in the box and screened for stability", low=1),
+        "order": Param(0, "controller order (0: 2 x outputs)", low=0),
+        "parametrisation": Param("auto", "policy form, auto by size",
+                                 choices=("auto",) + KINDS),
+        "box_low": Param((), "lower corner of the search box (empty: generic box)"),
+        "box_high": Param((), "upper corner of the search box (empty: generic box)"),
+        "maxiter": Param(200, "SLSQP iterations per solve", low=1),
+        "n_freq": Param(128, "frequencies of the coarse constraint grid on (0, pi]", low=1),
     }
     grid: ClassVar[Mapping[str, Any]] = {"m_d": (1.05, 1.1, 1.2, 1.4, 1.7)}
     stochastic: ClassVar[bool] = True
@@ -376,17 +385,13 @@ class StructuredFrontier(ModelBasedMethod):
         return search_defaults(problem_name)
 
     def synthesize(self, problem: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
-        from bench.scoring import score
-
-        target = float(params["m_d"])
-        if not target > 1.0:
-            raise InvalidDataError("m_d", f"the disk-margin target must be > 1, got {params['m_d']!r}")
+        params = self.validate(params)  # kinds and ranges of the declarations above
+        target = params["m_d"]
         alpha_t = alpha_of(target)
         m, p = problem.n_inputs, problem.n_outputs
         par = search_form(params["parametrisation"], params["order"], m, p)
         low, high = search_box(params["box_low"], params["box_high"], par)
-        n_starts, n_screen, maxiter, n_freq = (int_param(params, k)
-                                               for k in ("n_starts", "n_screen", "maxiter", "n_freq"))
+        n_starts, n_screen, maxiter, n_freq = (params[k] for k in ("n_starts", "n_screen", "maxiter", "n_freq"))
         loop = _Loop(problem, par)
         rng = np.random.default_rng(seed)
         draws = rng.uniform(low, high, size=(n_screen, par.n_theta))
@@ -415,7 +420,8 @@ class StructuredFrontier(ModelBasedMethod):
             controller=K,
             iterations=sum(r["iterations"] for r in results),
             evaluations=None,
-            converged=True,
+            converged=best["success"],
+            solver_status=f"SLSQP: {best['status']}",
             info={"theta": best["theta"].tolist(), "parametrisation": par.name, "starts_tried": len(results),
                   "stabilising_draws": int(stable.shape[0]), "n_screen": n_screen,
                   "feasible_starts": len(feasible), "cost": best["J"], "cost_ratio": best["J"] / loop.j_lqg,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from bench.registry import Broken, Registry
+from bench.kernel.registry import Broken, Registry
 from problems.problem import ContinuousOrigin, Problem, zoh
 
 
@@ -30,7 +30,7 @@ def get(name: str) -> Problem:
 
     Raises
     ------
-    bench.errors.UnknownNameError
+    bench.kernel.errors.UnknownNameError
         If no problem has that name (the message lists the known ones).
     """
     return _REGISTRY.get(name)

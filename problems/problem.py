@@ -14,9 +14,9 @@ from typing import Any, Mapping
 import numpy as np
 import scipy.linalg
 
-from bench.errors import InvalidProblemError
-from bench.lti import psd_factor
-from bench.validation import as_matrix, check_definite
+from bench.kernel.errors import InvalidProblemError
+from bench.kernel.lti import psd_factor
+from bench.kernel.validation import as_matrix, check_definite
 
 # A mode is "on or outside the unit circle" for the PBH tests when |lambda| >= 1 - _UNIT_TOL.
 _UNIT_TOL = 1e-9

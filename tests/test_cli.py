@@ -11,10 +11,13 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from bench import report
-from bench.cli import main, recorded_command
 from test_runner import REPO, harness_plugin  # noqa: F401 - fixture
+
+from bench.cli import main, recorded_command
+from bench.harness.progress import Progress
+from bench.harness.store import Store
+from bench.report import document
+from bench.report import tables as report
 
 
 def _run(capsys, *argv: str) -> tuple[int, str, str]:
@@ -98,13 +101,11 @@ def test_report_tables_and_sections(db, tmp_path, capsys):
     def broken(rows, figures_dir):
         raise RuntimeError("section bug")
 
-    report.SECTIONS.extend([extra, broken])
-    try:
-        out = tmp_path / "docs" / "results.md"
-        assert main(["report", "--db", str(db), "--out", str(out)]) == 0
-    finally:
-        report.SECTIONS.remove(extra)
-        report.SECTIONS.remove(broken)
+    out = tmp_path / "docs" / "results.md"
+    assert main(["report", "--db", str(db), "--out", str(out)]) == 0
+    assert "## Extra section" not in out.read_text()
+    with Store(db) as store:
+        document.write_report(store.rows(), out, sections=document.SECTIONS + (extra, broken))
     text = out.read_text()
     assert text.startswith("# lqgbench results")
     assert "- rows: 2 (1 ok, 1 failed)" in text and "git revision:" in text and "numpy " in text
@@ -144,8 +145,6 @@ def test_python_dash_m_bench_entry_point(tmp_path):
 
 
 def test_progress_bar_on_a_terminal():
-    from bench.progress import Progress
-
     class Tty(io.StringIO):
         def isatty(self):
             return True

@@ -17,7 +17,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from bench.store import Store  # noqa: E402
+from bench.harness.store import Store  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SCORES = ("stable", "spectral_radius", "cost", "cost_ratio", "alpha", "m_d", "disk_gain_low", "disk_gain_high",

@@ -11,9 +11,9 @@ import pytest
 
 import problems
 from bench import score
-from bench.errors import InvalidDataError
-from bench.estimated_margins import LinearBatchPolicy, estimate_margins
-from bench.lqg import lqg_solution
+from bench.kernel.errors import InvalidDataError
+from bench.kernel.lqg_solution import lqg_solution
+from bench.toolkit.estimated_margins import LinearBatchPolicy, estimate_margins
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "external_agent.py"
 

@@ -1,4 +1,7 @@
-"""bench.figures: the seed's perturbation figures and table, on synthetic store rows (no method runs)."""
+"""bench.report.perturbation_figures: the seed's perturbation figures and table, on synthetic store rows (no method runs).
+
+Rows carry what the harness stores: the series their method declares (`methods.get(name).series`) and
+the problem's LQG reference (here computed independently by `lqg_solution` and `score`)."""
 
 from __future__ import annotations
 
@@ -11,18 +14,28 @@ import numpy as np
 import pytest
 
 import problems
-from bench import figures
-from bench.lqg import lqg_solution
-from bench.scoring import score
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.scoring import score
+import methods
+from bench.report import perturbation_figures as figures
+from bench.report.document import SECTIONS, write_report
+from bench.report.series import Reference
 
 RNG = np.random.default_rng(7)
+_DOYLE = problems.get("doyle")
+_LQG = lqg_solution(_DOYLE)
+LQG_COST, LQG_M_D = _LQG.cost, score(_DOYLE, _LQG.controller).m_d
 
 
 def row(problem: str, b, seed: int, status: str = "ok", cost: float = 1.0, ratio: float = 1.0,
         m_d: float = 1.1, stable: bool | None = True, method: str = "rl-search", **params) -> dict:
     failed = status != "ok"
+    all_params = {"b": b, "n_init": 10, **params} if method != "lqg" else {}
     return {"problem": problem, "method": method, "method_id": f"{method}(b={b})",
-            "params": {"b": b, "n_init": 10, **params}, "seed": seed, "status": status,
+            "series": methods.get(method).series.describe(method, all_params),
+            "lqg_cost": LQG_COST if problem == "doyle" else math.nan,
+            "lqg_m_d": LQG_M_D if problem == "doyle" else math.nan,
+            "params": all_params, "seed": seed, "status": status,
             "error": "boom" if failed else None, "stable": None if failed else stable,
             "cost": math.nan if failed else cost, "cost_ratio": math.nan if failed else ratio,
             "m_d": math.nan if failed else m_d}
@@ -59,9 +72,10 @@ def test_section_figures_table_and_counts(tmp_path: Path) -> None:
     rows, truth = synthetic()
     figdir = tmp_path / "figures"
     md = figures.perturbation_section(rows, figdir)
-    # Exactly the two doyle figures (no rl-search rows elsewhere), valid PNGs, linked relative to the report.
-    assert sorted(p.name for p in figdir.iterdir()) == ["doyle_cost_vs_b.png", "doyle_md_vs_b.png"]
-    for name in ("doyle_md_vs_b.png", "doyle_cost_vs_b.png"):
+    # Exactly the two doyle figures (no swept trials elsewhere), valid PNGs, linked relative to the report.
+    names = ["doyle_rl-search_cost_vs_b.png", "doyle_rl-search_md_vs_b.png"]
+    assert sorted(p.name for p in figdir.iterdir()) == names
+    for name in names:
         img = mpimg.imread(figdir / name)
         assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 300
         assert np.ptp(img) > 0  # not blank
@@ -82,11 +96,11 @@ def test_section_figures_table_and_counts(tmp_path: Path) -> None:
         assert md_std == pytest.approx(np.std(t["m_d"], ddof=1), rel=5e-3)
         assert (md_min, md_max) == (pytest.approx(t["m_d"].min(), rel=1e-4), pytest.approx(t["m_d"].max(), rel=1e-4))
     # Caption: failures counted per level; unstable trial counted, not plotted.
-    assert "0%: 5 plotted, 1 unstable" in md and "10%: 4 plotted, 2 failed" in md and "20%: 6 plotted" in md
-    # The LQG reference is the exact optimum, not a stored row.
-    p = problems.get("doyle")
-    sol = lqg_solution(p)
-    assert f"J = {sol.cost:.6g}" in md and f"m_d = {score(p, sol.controller).m_d:.6g}" in md
+    assert "b = 0%: 5 plotted, 1 unstable" in md and "b = 10%: 4 plotted, 2 failed" in md and "b = 20%: 6 plotted" in md
+    # The LQG reference lines are the rows' stored reference (the exact optimum), not a re-solve.
+    assert f"J = {LQG_COST:.6g}" in md and f"m_d = {LQG_M_D:.6g}" in md
+    moved = [dict(r, lqg_cost=2.0 * LQG_COST) for r in rows]
+    assert f"J = {2.0 * LQG_COST:.6g}" in figures.perturbation_section(moved, tmp_path / "moved")
 
 
 def test_level_stats_exact_and_failed_not_plotted() -> None:
@@ -111,7 +125,7 @@ def test_plot_draws_exactly_the_trials(tmp_path: Path, monkeypatch: pytest.Monke
     stats = figures.level_stats(rows)
     captured = {}
     monkeypatch.setattr(plt, "close", lambda fig: captured.setdefault("fig", fig))
-    ref = figures.Reference(cost=1.3e5, m_d=1.0007)
+    ref = Reference(cost=1.3e5, m_d=1.0007)
     figures.perturbation_figure(stats, "m_d", ref, tmp_path / "x.png", "t")
     ax = captured["fig"].axes[0]
     trials = [ln for ln in ax.lines if ln.get_marker() == "x"]
@@ -128,36 +142,36 @@ def test_plot_draws_exactly_the_trials(tmp_path: Path, monkeypatch: pytest.Monke
 
 
 def test_selection_rules(tmp_path: Path) -> None:
-    # Another problem: drawn only with >= 2 levels; doyle/flexible with one level; other methods never.
+    # Drawn only with >= 2 levels; rows whose series are not trials split by one level (LQG) never.
     one = [row("spinning-satellite", 0.1, 0)]
     two = one + [row("spinning-satellite", 0.3, 0)]
     assert figures.configurations(one) == {}
     assert list(figures.configurations(two)) == ["spinning-satellite"]
-    assert list(figures.configurations([row("flexible", 0.0, 0)])) == ["flexible"]
+    rollout = [row("flexible", b, 0, method="rl-rollout") for b in (0.0, 0.4)]
+    assert list(figures.configurations(rollout + one)) == ["flexible"]
     assert figures.perturbation_section([row("doyle", 0.0, 0, method="lqg")], tmp_path / "f") == ""
     assert not (tmp_path / "f").exists()
     # Two configurations of one problem (differing perturbation model) are not mixed.
     mixed = [row("doyle", b, 0, perturbation=k) for b in (0.0, 0.2) for k in ("episode", "disk")]
     md = figures.perturbation_section(mixed, tmp_path / "g")
     names = sorted(p.name for p in (tmp_path / "g").iterdir())
-    assert len(names) == 4 and all(n.startswith("doyle_perturbation-") for n in names)
+    assert len(names) == 4 and all(n.startswith("doyle_rl-search_perturbation-") for n in names)
     assert all(f"(g/{n})" in md for n in names)
-    assert figures.perturbation_level({"b": [0.1, 0.4, 0.2]}) == 0.4 and figures.perturbation_level({}) == 0.0
+    assert figures.level_value([0.1, 0.4, 0.2]) == 0.4 and figures.level_value(None) == 0.0
 
 
 def test_deterministic_bytes(tmp_path: Path) -> None:
     stats = figures.level_stats(synthetic()[0])
-    ref = figures.Reference(cost=1.3e5, m_d=1.0007)
+    ref = Reference(cost=1.3e5, m_d=1.0007)
     a = figures.perturbation_figure(stats, "cost", ref, tmp_path / "a.png", "t").read_bytes()
     assert a == figures.perturbation_figure(stats, "cost", ref, tmp_path / "b.png", "t").read_bytes()
 
 
 def test_registered_in_report(tmp_path: Path) -> None:
-    from bench.report import SECTIONS, write_report
-
     assert figures.perturbation_section in SECTIONS
     rows, _ = synthetic()
     out = write_report(rows, tmp_path / "docs" / "results.md")
     text = out.read_text()
-    assert "(figures/doyle_md_vs_b.png)" in text and (tmp_path / "docs" / "figures" / "doyle_md_vs_b.png").is_file()
-    assert "Report errors" not in text or "bench.figures" not in text.split("Report errors", 1)[1]
+    name = "doyle_rl-search_md_vs_b.png"
+    assert f"(figures/{name})" in text and (tmp_path / "docs" / "figures" / name).is_file()
+    assert "Report errors" not in text or "bench.report.perturbation_figures" not in text.split("Report errors", 1)[1]

@@ -1,15 +1,18 @@
-"""bench.frontier: matched-margin table, Pareto envelope, figure and report registration."""
+"""bench.report.margin_tradeoff: matched-margin table, Pareto envelope, figure and report registration."""
 
 import math
 
 import pytest
 
-from bench import frontier
-from bench.report import SECTIONS
+import methods
+from bench.report import margin_tradeoff as frontier
+from bench.report.document import SECTIONS
+from bench.report.margin_tradeoff import largest_margin
 
 
 def _row(method, m_d, ratio, status="ok", stable=True, **params):
     return {"problem": "doyle", "method": method, "method_id": method, "params": params, "seed": 0,
+            "series": methods.get(method).series.describe(method, params),
             "status": status, "stable": stable, "cost": ratio * 10.0, "cost_ratio": ratio, "alpha": 0.1, "m_d": m_d}
 
 
@@ -38,12 +41,12 @@ def test_lower_envelope_is_monotone():
 
 
 def test_section_writes_figure_and_is_registered(tmp_path):
-    assert frontier.frontier_section in SECTIONS
-    text = frontier.frontier_section(ROWS, tmp_path / "figures")
-    png = tmp_path / "figures" / "frontier_doyle.png"
+    assert frontier.tradeoff_section in SECTIONS
+    text = frontier.tradeoff_section(ROWS, tmp_path / "figures")
+    png = tmp_path / "figures" / "tradeoff_doyle.png"
     assert png.exists() and png.stat().st_size > 5000
-    assert "(figures/frontier_doyle.png)" in text and "m_d >= 1.4" in text
-    assert frontier.frontier_section([], tmp_path) == ""
+    assert "(figures/tradeoff_doyle.png)" in text and "m_d >= 1.4" in text
+    assert frontier.tradeoff_section([], tmp_path) == ""
 
 
 @pytest.mark.parametrize("m,expected", [(1.1, 1.5), (1.3, 3.7), (2.0, math.nan)])
@@ -54,8 +57,6 @@ def test_best_at_margin(m, expected):
 
 
 def test_largest_margin_names_the_best_scored_controller():
-    from bench.frontier import largest_margin
-
     rows = [
         {"status": "ok", "stable": True, "cost_ratio": 1.0, "m_d": 1.001, "method": "lqg", "method_id": "lqg"},
         {"status": "ok", "stable": True, "cost_ratio": 4.0, "m_d": 1.7, "method": "x", "method_id": "x[m_d=1.7]"},

@@ -13,11 +13,11 @@ from scipy import stats
 
 import problems
 from bench import exact_cost
-from bench.errors import InvalidDataError, InvalidProblemError
 from bench.gym_env import ENV_IDS, InputPerturbation, LqgEnv, env_id
-from bench.lqg import lqg_solution
-from bench.rollout import LinearPlant, rollout_costs
-from bench.scoring import closed_loop
+from bench.kernel.errors import InvalidDataError, InvalidProblemError
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.scoring import closed_loop
+from bench.toolkit.rollout import LinearPlant, rollout_costs
 
 
 def _run_linear(env, K, seed, gains=None):

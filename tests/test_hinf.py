@@ -6,19 +6,24 @@ import pytest
 import bench
 import methods
 import problems
-from bench.generalized_plant import disk_channel, h2_channel, lqg_plant, tradeoff_plant
-from bench.lqg import lqg_solution
-from bench.lti import hinf_norm
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.lti import hinf_norm
+from bench.toolkit.generalized_plant import (
+    disk_channel,
+    h2_channel,
+    lqg_plant,
+    tradeoff_plant,
+)
 
 slycot = pytest.importorskip("slycot")
 
-from bench.riccati_reference import sb10dd_gamma  # noqa: E402 - needs slycot
-
+from bench.kernel.lti import dlyap
+from bench.toolkit.riccati_reference import sb10dd_gamma  # noqa: E402 - needs slycot
 
 # Cells where sb10dd's assumptions (A1)-(A4) hold (D12, D21 full rank; no unit-circle zeros) and
 # the current-form LMI solves to 'optimal' (see docs/baselines.md for the failing ones). Which
 # boeing747 weights end 'optimal' rather than 'optimal_inaccurate' depends on the last digits of
-# the LQG-balancing transform: with the scipy DARE that bench.lqg pins, 0.3 and 3 do, 0.1 does not.
+# the LQG-balancing transform: with the scipy DARE that bench.kernel.lqg_solution pins, 0.3 and 3 do, 0.1 does not.
 CASES = [("doyle", 0.1), ("doyle", 1.0), ("flexible", 1.0), ("flexible", 10.0), ("distillation", 1.0),
          ("spinning-satellite", 1.0), ("spinning-satellite", 10.0), ("boeing747-lateral", 0.3)]
 
@@ -47,7 +52,6 @@ def test_reconstructed_controller_attains_gamma(name, weight, form):
 
 def test_generalized_plant_channels_are_cost_and_disk_margin():
     # ||h2 channel||_2^2 = LQG cost and ||disk channel||_inf = 1/alpha, for the LQG controller.
-    from bench.lti import dlyap
 
     p = problems.get("flexible")
     K = lqg_solution(p).controller

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from bench.lti import bilinear_to_continuous, dlyap, dlyap_batch, freqresp, hinf_norm
+from bench.kernel.lti import (
+    bilinear_to_continuous,
+    dlyap,
+    dlyap_batch,
+    freqresp,
+    hinf_norm,
+)
 
 
 def _random_stable(rng, n, m, p, discrete):

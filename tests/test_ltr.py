@@ -7,8 +7,8 @@ import pytest
 import bench
 import methods
 import problems
-from bench.lqg import lqg_solution
-from bench.margins import disk_margin, sensitivity_disk_margin
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.margins import disk_margin, sensitivity_disk_margin
 
 
 def _lqr_alpha(p):

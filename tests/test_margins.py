@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 import bench
-from bench.margins import disk_gain_range, disk_phase_margin_deg
-
+from bench.kernel.margins import disk_gain_range, disk_phase_margin_deg
 
 LOOPS = {
     "first-order": control.tf([1], [1, 1]),

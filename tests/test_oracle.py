@@ -7,9 +7,9 @@ import pytest
 import scipy.linalg
 
 import problems
-from bench.oracle import PolicyOracle, adjoint_gradient, closed_loop_data
-from bench.policies import make
-from bench.scoring import exact_cost
+from bench.kernel.scoring import exact_cost
+from bench.toolkit.oracle import PolicyOracle, adjoint_gradient, closed_loop_data
+from bench.toolkit.policies import make
 
 # Well-conditioned points: closed-loop spectral radius <= ~0.95, so J is smooth on the FD scale.
 # (Near theta_LQG on Doyle the loop has poles at 0.998 and FD needs h < 1e-6 to converge.)

@@ -11,9 +11,9 @@ import tomllib
 from pathlib import Path
 
 import pytest
-
-from bench.store import Store
 from test_runner import REPO, install_dist
+
+from bench.harness.store import Store
 
 PLUGIN = REPO / "examples" / "plugin"
 

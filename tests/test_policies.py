@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 import problems
-from bench.errors import InvalidDataError, UnknownNameError
-from bench.lqg import lqg_solution
-from bench.policies import block_companion, companion, controllable, make
-from bench.scoring import exact_cost
+from bench.kernel.errors import InvalidDataError, UnknownNameError
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.scoring import exact_cost
+from bench.toolkit.policies import block_companion, companion, controllable, make
 
 
 def test_doyle_theta_lqg_costs_within_0p1_percent_of_lqg():

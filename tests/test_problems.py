@@ -16,8 +16,8 @@ import scipy.signal
 
 import bench
 import problems
-from bench.errors import InvalidProblemError, UnknownNameError
-from bench.lqg import lqg_solution
+from bench.kernel.errors import InvalidProblemError, UnknownNameError
+from bench.kernel.lqg_solution import lqg_solution
 from problems.problem import Problem, zoh
 
 NEW_PROBLEMS = ["two-mass-spring", "distillation", "spinning-satellite", "boeing747-lateral"]

@@ -11,9 +11,9 @@ import time
 from pathlib import Path
 
 import pytest
-
-from bench.store import Store
 from test_runner import REPO, make_test_plugin
+
+from bench.harness.store import Store
 
 N_SEEDS = 4
 

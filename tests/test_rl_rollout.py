@@ -7,8 +7,8 @@ import pytest
 import methods
 import problems
 from bench import Controller, score
-from bench.environment import make_environment
-from bench.errors import InvalidDataError
+from bench.kernel.errors import InvalidDataError
+from bench.toolkit.environment import make_environment
 
 TINY = dict(n_init=4, n_steps=3, episode_steps=200, burn_in=100, final_steps=2000, final_episodes=8,
             screen_episodes=2)

@@ -9,9 +9,10 @@ import pytest
 import bench
 import methods
 import problems
-from bench.environment import make_environment
-from bench.errors import InvalidDataError, MethodError
-from bench.oracle import OracleResult
+from bench.kernel.errors import InvalidDataError, MethodError
+from bench.toolkit.environment import make_environment
+from bench.toolkit.oracle import OracleResult
+from bench.toolkit.policies import make
 
 METHOD = methods.get("rl-search")
 
@@ -24,7 +25,7 @@ def _run(name, seed=0, **over):
 
 
 def test_quick_budget_doyle_b0_close_to_lqg():
-    # Issue 3: the quick default (n_init=10000, n_steps=100) must reach within 15% of J_LQG in the
+    # The quick default (n_init=10000, n_steps=100) must reach within 15% of J_LQG in the
     # median seed (measured ratios are in docs/rl-search.md).
     ratios = [_run("doyle", seed=s)[3].cost_ratio for s in (0, 2, 3)]
     assert np.median(ratios) < 1.15
@@ -95,7 +96,6 @@ def test_method_is_model_free():
 def test_environment_exposes_no_plant_matrices():
     p = problems.get("doyle")
     env = make_environment(p)
-    from bench.policies import make
 
     res = env.policy_cost(make("companion", 2), np.array([p.reference["theta_lqg"]]))
     assert isinstance(res, OracleResult)

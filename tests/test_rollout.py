@@ -1,4 +1,4 @@
-"""Vectorised rollouts (`bench.rollout`) against the exact Lyapunov cost and against themselves.
+"""Vectorised rollouts (`bench.toolkit.rollout`) against the exact Lyapunov cost and against themselves.
 
 Confidence intervals: per-episode averages are independent (each episode has its own noise),
 so the episodes are the batches of a batch-means estimate; the interval is Student-t at the
@@ -17,11 +17,12 @@ from scipy import stats
 
 import problems
 from bench import Controller, exact_cost
-from bench.environment import make_environment
-from bench.errors import InvalidDataError
-from bench.lqg import lqg_solution
-from bench.rollout import LinearPlant, rollout_costs, sample_input_gains
-from bench.scoring import closed_loop
+from bench.kernel.errors import InvalidDataError
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.scoring import closed_loop
+from bench.toolkit.environment import make_environment
+from bench.toolkit.perturbation import PerturbationLevel
+from bench.toolkit.rollout import LinearPlant, rollout_costs
 
 LEVEL = 0.999
 
@@ -122,7 +123,7 @@ def test_seed_reproducibility_and_gain_sampling():
     a = rollout_costs(plant, [K], episodes=3, steps=50, seed=1)
     np.testing.assert_array_equal(a, rollout_costs(plant, [K], episodes=3, steps=50, seed=1))
     assert not np.array_equal(a, rollout_costs(plant, [K], episodes=3, steps=50, seed=2))
-    g = sample_input_gains(np.random.default_rng(0), np.array([0.4, 0.1]), 20000)
+    g = PerturbationLevel.of([0.4, 0.1], 2).draw(np.random.default_rng(0), 20000, nominal_first=False)
     assert g.shape == (20000, 2)
     assert np.all(np.abs(g - 1) <= [0.4, 0.1])
     # uniform: mean 1, variance b^2/3 (standard errors ~ 0.4/sqrt(3*20000) = 0.0016)

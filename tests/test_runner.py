@@ -18,11 +18,11 @@ import pytest
 
 import methods
 import problems
-from bench import runner
-from bench.errors import InvalidDataError, UnknownNameError
-from bench.executors import LocalExecutor, SerialExecutor, make_executor
-from bench.store import Store
-from bench.suites import Suite, SuiteEntry
+from bench.harness import runner, suites
+from bench.harness.executors import LocalExecutor, SerialExecutor, make_executor
+from bench.harness.store import Store
+from bench.harness.suites import Suite, SuiteEntry
+from bench.kernel.errors import InvalidDataError, UnknownNameError
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -34,8 +34,8 @@ from typing import Any, ClassVar, Mapping
 import numpy as np
 
 from bench import Controller
-from bench.lqg import lqg_solution
-from bench.method import ModelBasedMethod, ModelFreeMethod, Synthesis
+from bench.kernel.lqg_solution import lqg_solution
+from bench.toolkit.method import ModelBasedMethod, ModelFreeMethod, Synthesis
 
 
 class Boom(ModelBasedMethod):
@@ -247,8 +247,6 @@ def test_suite_naming_missing_method_is_a_clear_error():
 
 
 def test_paper_suite_plan():
-    from bench import suites
-
     paper = suites.get("paper")
     if "rl-search" not in methods.names():
         with pytest.raises(UnknownNameError, match="rl-search"):

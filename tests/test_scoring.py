@@ -13,9 +13,11 @@ import scipy.linalg
 
 import bench
 import problems
-from bench.closed_loop import interconnect
-from bench.lqg import lqg_solution
-from bench.simulate import MonteCarlo
+from bench.kernel.closed_loop import interconnect
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.margins import sensitivity_disk_margin
+from bench.kernel.scoring import closed_loop, input_sensitivity
+from bench.kernel.simulate import MonteCarlo
 
 
 @pytest.fixture(scope="module")
@@ -216,9 +218,6 @@ def test_controller_round_trips_through_python_control():
 # ----------------------------------------------------------------------------- MIMO
 @pytest.mark.parametrize("name", ["distillation", "spinning-satellite", "boeing747-lateral"])
 def test_multiloop_disk_margin_is_a_certified_lower_bound(name):
-    from bench.margins import sensitivity_disk_margin
-    from bench.scoring import closed_loop, input_sensitivity
-
     p = problems.get(name)
     K = lqg_solution(p).controller
     s = bench.score(p, K)

@@ -10,11 +10,11 @@ import pytest
 
 import problems
 from bench import Controller, score
-from bench.errors import InvalidDataError
-from bench.lqg import lqg_solution
-from bench.provenance import FIELDS, collect
-from bench.runner import Cell, run_cell
-from bench.store import COLUMNS, Store
+from bench.harness.provenance import FIELDS, collect
+from bench.harness.runner import Cell, run_cell
+from bench.harness.store import COLUMNS, Store
+from bench.kernel.errors import InvalidDataError
+from bench.kernel.lqg_solution import lqg_solution
 
 
 def _row(**extra):

@@ -10,9 +10,9 @@ import pytest
 import bench
 import methods
 import problems
-from bench.errors import InvalidDataError, MethodError
-from bench.lqg import lqg_solution
-from bench.policies import make
+from bench.kernel.errors import InvalidDataError, MethodError
+from bench.kernel.lqg_solution import lqg_solution
+from bench.toolkit.policies import make
 from methods.structured_frontier import _Loop, alpha_of, frequency_grid
 
 METHOD = methods.get("structured-frontier")
@@ -52,7 +52,7 @@ def test_doyle_frontier_feasible_monotone_and_below_rl_and_lmi(doyle_frontier):
         assert syn.info["feasible_starts"] >= 1
         ratios.append(s.cost_ratio)
     assert all(a <= b for a, b in zip(ratios, ratios[1:]))
-    # Reference numbers (brief of issue 4 / docs/baselines.md): best rl-search trial with m_d >= 1.2
+    # Reference numbers (docs/baselines.md): best rl-search trial with m_d >= 1.2
     # had J/J_lqg = 2.74, hinf-lmi 2.338 at >= 1.2 and 3.721 at >= 1.4; h2hinf-lmi 2.454 at 1.2.
     r12, r14 = doyle_frontier[1.2][2].cost_ratio, doyle_frontier[1.4][2].cost_ratio
     assert r12 <= 2.338 and r12 <= 2.74
@@ -130,7 +130,7 @@ def test_sensitivity_and_radius_gradients_match_finite_differences():
         rm, _ = loop.spectral_radius(theta - e, grad=False)
         assert gr[i] == pytest.approx((rp - rm) / (2 * h), rel=1e-5, abs=1e-9)
     # The quadratic model of the closed loop is the scorer's interconnection.
-    cl = bench.scoring.closed_loop(p, make("companion", 2).controller(theta, p.Ts))
+    cl = bench.kernel.scoring.closed_loop(p, make("companion", 2).controller(theta, p.Ts))
     Acl, Bd, Ux = loop.parts(theta)
     np.testing.assert_allclose(Acl, cl.Acl, atol=1e-12)
     np.testing.assert_allclose(Bd, cl.Bd_cl, atol=1e-12)

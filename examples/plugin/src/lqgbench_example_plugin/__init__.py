@@ -14,7 +14,8 @@ import control
 import numpy as np
 
 from bench import Controller
-from bench.method import ModelBasedMethod, Synthesis
+from bench.toolkit.method import ModelBasedMethod, Synthesis
+from bench.toolkit.parameters import Param
 from problems import ContinuousOrigin, Problem
 
 
@@ -23,7 +24,10 @@ class LqrObserver(ModelBasedMethod):
 
     name: ClassVar[str] = "lqr-observer"
     summary: ClassVar[str] = "LQR gain + observer at speed x the LQR poles (example plugin)"
-    parameters: ClassVar[Mapping[str, Any]] = {"speed": 0.5}
+    parameters: ClassVar[Mapping[str, Param]] = {
+        "speed": Param(0.5, "observer poles / LQR poles (smaller: faster observer)",
+                       low=0.0, low_open=True, high=1.0),
+    }
     grid: ClassVar[Mapping[str, Any]] = {"speed": [0.25, 0.5, 0.75]}
     stochastic: ClassVar[bool] = False
 

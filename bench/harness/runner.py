@@ -1,0 +1,447 @@
+"""Expand experiments into cells, run each cell, and store the rows (with resume).
+
+A *cell* is ``(problem, method, params, seed)`` with ``params`` the method's full resolved
+parameters; its id is the sha256 of the canonical JSON of those four (`cell_id`), the store's
+primary key. `plan` expands suite entries (``problems x methods x parameter grid x seeds``),
+`run_cell` runs one cell (a pure, picklable top-level function: it is what executors ship to
+worker processes or machines), and `run` feeds the cells that are not stored yet to an executor
+and writes each finished row at once.
+
+Running a cell: ``problems.get``, ``methods.get``, ``method.resolve``; if
+``method.supports(EnvSpec)`` gives a reason the row is ``"skipped"``; the task is the `Problem`
+(model-based) or ``make_environment(problem)`` (model-free); ``method.synthesize`` is timed; the
+harness (never the method) scores the controller with `bench.score`. Status ``"ok"``;
+``"failed"`` if synthesis raised, returned no `Controller`, scoring raised, or the loop is
+unstable (the scores row is kept, ``stable=False``); ``"timeout"`` is written by the executor.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import math
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+
+import methods as method_registry
+import problems as problem_registry
+from bench.harness.provenance import collect
+from bench.harness.store import canonical_json, to_jsonable
+from bench.kernel.controller import Controller
+from bench.kernel.errors import InvalidDataError, UnknownNameError
+from bench.kernel.scoring import lqg_reference, score
+from bench.toolkit.environment import EnvSpec, make_environment
+from bench.toolkit.method import Series, Synthesis, method_id
+
+
+class CellTimeout(BaseException):
+    """Raised inside a cell by an in-process executor's alarm (a BaseException, so that a
+    method's ``except Exception`` cannot swallow it)."""
+
+
+# --------------------------------------------------------------------------- cells
+def cell_id(problem: str, method: str, params: Mapping[str, Any], seed: int) -> str:
+    """Stable id: sha256 of the canonical JSON of ``(problem, method, params, seed)``.
+
+    Examples
+    --------
+    >>> cell_id("doyle", "lqg", {}, 0) == cell_id("doyle", "lqg", {}, 0)
+    True
+    >>> cell_id("doyle", "x", {"b": 0.1}, 0) != cell_id("doyle", "x", {"b": 0.2}, 0)
+    True
+    """
+    blob = canonical_json({"problem": problem, "method": method, "params": dict(params), "seed": int(seed)})
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One unit of work: a method with resolved parameters and a seed on a problem."""
+
+    problem: str
+    method: str
+    params: Mapping[str, Any]
+    seed: int
+    method_id: str = ""
+    id: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "params", dict(sorted(self.params.items())))
+        if not self.id:
+            object.__setattr__(self, "id", cell_id(self.problem, self.method, self.params, self.seed))
+        if not self.method_id:
+            object.__setattr__(self, "method_id", self.method)
+
+
+# --------------------------------------------------------------------------- CLI parsing
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"`` -> ``[0, 1, 2, 3, 4]``; ``"0,2,5"``; mixtures such as ``"0-2,7"``. Order kept, duplicates dropped.
+
+    Raises
+    ------
+    InvalidDataError
+        Naming ``--seeds`` for anything else (negative numbers, reversed ranges, empty parts).
+    """
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        lo_s, dash, hi_s = part.partition("-")
+        if not lo_s.isdigit() or (dash and not hi_s.isdigit()):
+            raise InvalidDataError("--seeds", f"cannot read {part!r}; use non-negative integers like 0-4 or 0,2,5")
+        lo = int(lo_s)
+        hi = int(hi_s) if dash else lo
+        if hi < lo:
+            raise InvalidDataError("--seeds", f"range {part!r} runs backwards")
+        seeds.extend(range(lo, hi + 1))
+    if not seeds:
+        raise InvalidDataError("--seeds", "no seeds given")
+    return list(dict.fromkeys(seeds))
+
+
+def parse_param(text: str) -> tuple[str, list[str]]:
+    """``"NAME=V1,V2"`` -> ``("NAME", ["V1", "V2"])`` (values are coerced per method later)."""
+    name, sep, values = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise InvalidDataError("--param", f"expected NAME=V1,V2,..., got {text!r}")
+    parts = [v.strip() for v in values.split(",")]
+    if not values.strip() or any(not v for v in parts):
+        raise InvalidDataError(f"--param {name}", f"empty value in {text!r}")
+    return name, parts
+
+
+def parse_names(text: str | None) -> list[str] | None:
+    """``"a,b"`` -> ``["a", "b"]``; None stays None."""
+    if text is None:
+        return None
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    return list(dict.fromkeys(names))
+
+
+# --------------------------------------------------------------------------- planning
+def _normalise(method: Any, key: str, value: Any) -> Any:
+    """Give a suite value the type of the parameter's default (0 -> 0.0 for a float parameter).
+
+    Text for a parameter whose default is not text is read by ``method.coerce``. Nothing else is
+    changed (the values, and so the cell ids, stay as written); `plan` checks them afterwards.
+    """
+    default = method.params()[key].default
+    if isinstance(value, str) and not isinstance(default, str):
+        return method.coerce(key, value)
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if (isinstance(default, int) and not isinstance(default, bool) and isinstance(value, float)
+            and value.is_integer()):
+        return int(value)
+    return value
+
+
+def _check_names(wanted: Sequence[str] | None, registry_mod: Any) -> None:
+    for name in wanted or ():
+        registry_mod.get(name)  # UnknownNameError / BrokenEntryError with the known names
+
+
+def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = None,  # noqa: F821
+         methods: Sequence[str] | None = None, seeds: Sequence[int] | None = None,
+         params: Mapping[str, Sequence[str]] | None = None, suite: str = "") -> list[Cell]:
+    """Expand suite entries into cells; every name is checked before anything runs.
+
+    Parameters
+    ----------
+    entries : iterable of bench.harness.suites.SuiteEntry
+        What to run.
+    problems, methods : sequence of str, optional
+        Keep only these (each must be a registered name).
+    seeds : sequence of int, optional
+        Replace every entry's seeds.
+    params : mapping of str to sequence of str, optional
+        ``--param`` values (text, coerced by each method's ``coerce``); they replace the grid of
+        that parameter for every selected method that has it. A name no selected method has is
+        an error.
+    suite : str
+        Suite name, for error messages.
+
+    Returns
+    -------
+    list of Cell
+        In a stable order, duplicates removed.
+
+    Every resolved cell's parameters (suite values, ``--param`` values and per-problem defaults)
+    are checked against the method's declarations (`bench.toolkit.method.Method.validate`); the
+    cells keep the values as resolved, so their ids do not depend on the check.
+
+    Raises
+    ------
+    UnknownNameError
+        For an unknown problem, method or parameter (also one named by a suite entry).
+    InvalidDataError
+        For a parameter value the method cannot read or that is outside the parameter's valid
+        range or choices; the message names the method, the parameter and the range.
+    """
+    _check_names(problems, problem_registry)
+    _check_names(methods, method_registry)
+    where = f" (named by suite {suite!r})" if suite else ""
+    blocks = []
+    for entry in entries:
+        probs = list(entry.problems) if entry.problems is not None else problem_registry.names()
+        meths = list(entry.methods) if entry.methods is not None else method_registry.names()
+        probs = [p for p in probs if problems is None or p in problems]
+        meths = [m for m in meths if methods is None or m in methods]
+        for name in probs:
+            if name not in problem_registry.names():
+                raise UnknownNameError(f"problem{where}", name, problem_registry.names())
+        objs = []
+        for name in meths:
+            if name not in method_registry.names():
+                raise UnknownNameError(f"method{where}", name, method_registry.names())
+            method = method_registry.get(name)
+            if entry.methods is not None:
+                for key in entry.params:
+                    if key not in method.parameters:
+                        raise UnknownNameError(f"parameter of method {name!r}{where}", key, list(method.parameters))
+            objs.append(method)
+        blocks.append((entry, probs, objs))
+
+    overrides = dict(params or {})
+    selected = [m for _, probs, objs in blocks if probs for m in objs]
+    for key in overrides:
+        if not any(key in m.parameters for m in selected):
+            known = sorted({k for m in selected for k in m.parameters})
+            raise UnknownNameError("parameter (of every selected method)", key, known)
+
+    cells: dict[str, Cell] = {}
+    for entry, probs, objs in blocks:
+        entry_seeds = list(seeds) if seeds is not None else list(entry.seeds)
+        for method in objs:
+            grid: dict[str, list[Any]] = {}
+            if entry.use_grid:
+                grid.update({k: list(v) for k, v in method.grid.items()})
+            try:
+                grid.update({k: [_normalise(method, k, v) for v in vals]
+                             for k, vals in entry.params.items() if k in method.parameters})
+                grid.update({k: [method.coerce(k, v) for v in vals]
+                             for k, vals in overrides.items() if k in method.parameters})
+            except InvalidDataError as exc:
+                raise type(exc)(f"{exc.field} of method {method.name!r}", exc.reason) from None
+            keys = sorted(grid)
+            method_seeds = entry_seeds if method.stochastic else entry_seeds[:1]
+            for problem in probs:
+                defaults = method.resolve(problem)
+                for combo in itertools.product(*(grid[k] for k in keys)):
+                    resolved = method.resolve(problem, dict(zip(keys, combo)))
+                    try:  # suite values, --param values and per-problem defaults alike
+                        method.validate(resolved)
+                    except InvalidDataError as exc:
+                        raise type(exc)(f"parameter {exc.field} of method {method.name!r} on problem "
+                                        f"{problem!r}" + (f" in suite {suite!r}" if suite else ""),
+                                        exc.reason) from None
+                    mid = _method_id(method.name, resolved, defaults)
+                    for seed in method_seeds:
+                        cell = Cell(problem, method.name, resolved, int(seed), mid)
+                        cells.setdefault(cell.id, cell)
+    return list(cells.values())
+
+
+def _method_id(name: str, params: Mapping[str, Any], defaults: Mapping[str, Any]) -> str:
+    return method_id(name, params, defaults)
+
+
+# --------------------------------------------------------------------------- one cell
+def method_facts(method_name: str, params: Mapping[str, Any]) -> dict[str, Any]:
+    """The row columns a method declares about itself: ``access`` and ``series`` (how the report groups it).
+
+    A method that cannot be loaded (a plugin uninstalled since) gives ``access="unknown"`` and a series
+    of its own name.
+    """
+    try:
+        method = method_registry.get(method_name)
+    except Exception:  # noqa: BLE001 - the row records the failure; these columns are descriptive
+        return {"access": "unknown", "series": Series().describe(method_name, params)}
+    return {"access": method.access, "series": method.series.describe(method_name, params)}
+
+
+def base_row(cell: Cell) -> dict[str, Any]:
+    """The identity columns of a row for ``cell`` (executors use it for timeout rows)."""
+    row = {"cell_id": cell.id, "problem": cell.problem, "method": cell.method, "method_id": cell.method_id,
+           "params": dict(cell.params), "seed": cell.seed}
+    row.update(to_jsonable(method_facts(cell.method, cell.params)))
+    return row
+
+
+def reference_columns(problem: Any) -> dict[str, float]:
+    """``lqg_cost`` and ``lqg_m_d`` of the problem's optimal LQG controller (nan if it has none)."""
+    try:
+        ref = lqg_reference(problem)
+    except Exception:  # noqa: BLE001 - e.g. a plant the LQG solution does not cover; the row says more
+        return {"lqg_cost": math.nan, "lqg_m_d": math.nan}
+    return {"lqg_cost": ref.cost, "lqg_m_d": ref.m_d}
+
+
+def format_error(exc: BaseException, frames: int = 4) -> str:
+    """``Type: message`` followed by the last ``frames`` traceback entries."""
+    head = f"{type(exc).__name__}: {exc}"
+    tail = "".join(traceback.format_tb(exc.__traceback__)[-frames:]).rstrip()
+    return f"{head}\n{tail}" if tail else head
+
+
+def timeout_row(cell: Cell, seconds: float | None, elapsed: float | None = None) -> dict[str, Any]:
+    """The row of a cell stopped by the per-cell timeout."""
+
+    row = base_row(cell)
+    row.update(status="timeout", error=f"timed out after {seconds:g} s (per-cell --timeout)"
+               if seconds else "timed out", solver_status="timed out", synthesis_time=elapsed, **collect())
+    return row
+
+
+def failed_row(cell: Cell, error: str) -> dict[str, Any]:
+    """A failed row with no scores (e.g. a worker process that died)."""
+
+    row = base_row(cell)
+    row.update(status="failed", error=error, solver_status="not run: the cell's worker failed", **collect())
+    return row
+
+
+def warm_up() -> None:
+    """Import what every cell needs (registries, python-control) so that a per-cell timeout
+    measures the cell, not the first imports. Errors are left for `run_cell` to report per cell."""
+    try:
+        import control  # noqa: F401 - the scorer's first call imports it
+        problem_registry.names()
+        method_registry.names()
+    except Exception:  # noqa: BLE001
+        pass
+
+
+def run_cell(cell: Cell) -> dict[str, Any]:
+    """Run one cell and return its row (never raises for a method's failure).
+
+    Parameters
+    ----------
+    cell : Cell
+
+    Returns
+    -------
+    dict
+        A row in the `bench.harness.store` format (without ``command``).
+    """
+    row = base_row(cell)
+    try:
+        problem = problem_registry.get(cell.problem)
+        method = method_registry.get(cell.method)
+        params = method.resolve(cell.problem, cell.params)
+        spec = EnvSpec(problem.name, problem.n_inputs, problem.n_outputs, problem.Ts)
+        reason = method.supports(spec)
+    except Exception as exc:  # noqa: BLE001 - becomes the row's error
+        row.update(status="failed", error=format_error(exc), solver_status=f"not run: {type(exc).__name__}",
+                   **collect())
+        return row
+    row.update(reference_columns(problem))
+    if reason is not None:
+        row.update(status="skipped", error=str(reason), solver_status="not run: problem not supported", **collect())
+        return row
+
+    t0 = time.perf_counter()
+    try:
+        task = problem if method.access == "model-based" else make_environment(problem)
+        synthesis = method.synthesize(task, params, cell.seed)
+    except Exception as exc:  # noqa: BLE001 - a failing method is a failed row, not a crashed run
+        row.update(status="failed", error=format_error(exc), solver_status=f"raised {type(exc).__name__}",
+                   synthesis_time=time.perf_counter() - t0, **collect())
+        return row
+    row["synthesis_time"] = time.perf_counter() - t0
+    if not isinstance(synthesis, Synthesis) or not isinstance(synthesis.controller, Controller):
+        got = type(synthesis.controller if isinstance(synthesis, Synthesis) else synthesis).__name__
+        row.update(status="failed", error=f"synthesize returned {got}; expected a bench.toolkit.method.Synthesis "
+                                          f"holding a bench.Controller", solver_status="not reported", **collect())
+        return row
+    row.update(controller=synthesis.controller.to_dict(), iterations=synthesis.iterations,
+               evaluations=synthesis.evaluations, converged=synthesis.converged,
+               solver_status=str(synthesis.solver_status or "not reported"), info=to_jsonable(synthesis.info))
+    t1 = time.perf_counter()
+    try:
+        scores = score(problem, synthesis.controller)
+    except Exception as exc:  # noqa: BLE001
+        row.update(status="failed", error=f"scoring failed: {format_error(exc)}",
+                   score_time=time.perf_counter() - t1, **collect())
+        return row
+    row["score_time"] = time.perf_counter() - t1
+    row.update(to_jsonable(scores.to_dict()))
+    if scores.stable:
+        row.update(status="ok", error=None)
+    else:
+        rho = scores.spectral_radius
+        row.update(status="failed", error=f"closed loop unstable: spectral radius {rho:.6g} >= 1"
+                   if math.isfinite(rho) else "closed loop unstable: spectral radius not finite")
+    row.update(collect())
+    return row
+
+
+# --------------------------------------------------------------------------- a run
+@dataclass
+class RunResult:
+    """What `run` did: the selected cells, how many were already stored, and status counts."""
+
+    cells: list[Cell]
+    already_stored: int = 0
+    ran: int = 0
+    counts: dict[str, int] = field(default_factory=dict)
+    interrupted: bool = False
+
+
+def select(cells: Sequence[Cell], store: "Store", *, force: bool = False,  # noqa: F821
+           retry_failed: bool = False) -> list[Cell]:
+    """The cells to compute: not yet stored (any status), plus failed/timeout ones with
+    ``retry_failed``, or all with ``force``."""
+    if force:
+        return list(cells)
+    stored = store.cell_ids()
+    redo = store.cell_ids(("failed", "timeout")) if retry_failed else set()
+    return [c for c in cells if c.id not in stored or c.id in redo]
+
+
+def run(cells: Sequence[Cell], store: "Store", executor: "Executor", *, force: bool = False,  # noqa: F821
+        retry_failed: bool = False, command: str | None = None,
+        on_row: Callable[[dict[str, Any]], None] | None = None,
+        cell_fn: Callable[[Cell], dict[str, Any]] = run_cell) -> RunResult:
+    """Compute the cells not stored yet and write each row as soon as it finishes.
+
+    Parameters
+    ----------
+    cells : sequence of Cell
+        From `plan`.
+    store : bench.harness.store.Store
+        Written by this (the parent) process only.
+    executor : bench.harness.executors.Executor
+        Where cells run.
+    force, retry_failed : bool
+        Recompute everything / recompute failed and timed-out rows.
+    command : str, optional
+        Recorded in each row's ``command`` column.
+    on_row : callable, optional
+        Called with each stored row (progress display).
+    cell_fn : callable
+        The per-cell function (tests substitute their own; must be picklable for process executors).
+
+    Returns
+    -------
+    RunResult
+    """
+    todo = select(cells, store, force=force, retry_failed=retry_failed)
+    result = RunResult(cells=list(cells), already_stored=len(cells) - len(todo))
+    rows: Iterator[dict[str, Any]] = executor.run(todo, cell_fn)
+    try:
+        for row in rows:
+            if command is not None:
+                row["command"] = command
+            store.write(row)
+            result.ran += 1
+            result.counts[row["status"]] = result.counts.get(row["status"], 0) + 1
+            if on_row is not None:
+                on_row(row)
+    finally:
+        close = getattr(rows, "close", None)
+        if close is not None:
+            close()  # stop the executor's workers, also on KeyboardInterrupt
+    return result

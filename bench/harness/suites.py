@@ -1,0 +1,92 @@
+"""Named sets of experiments: which problems, methods, parameter values and seeds to run.
+
+A `Suite` is a list of `SuiteEntry`; `bench.harness.runner.plan` expands each entry into cells. An entry
+names its problems and methods (``None`` = every registered one), parameter values to sweep
+(``params``: name -> values; applied to the entry's methods that have that parameter), whether the
+methods' own ``grid`` is swept as well (``use_grid``), and the seeds.
+
+Built-in suites
+---------------
+``quick``
+    Every problem x every method, each method's default grid, seeds 0-1 (the default of ``run``).
+``paper``, ``paper-doyle``, ``paper-flexible``
+    The seed paper's experiments (Venkataraman & Seiler, Section III): ``rl-search`` at input
+    perturbation levels ``b`` in {0, 0.1, 0.2, 0.3, 0.4}; Doyle with ``n_init=30000``, ``n_steps=100``,
+    seeds 0-19; the flexible system with ``n_init=10000``, ``n_steps=1000``, seeds 0-24; and
+    ``lqg`` on both as the reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from bench.kernel.errors import UnknownNameError
+
+
+@dataclass(frozen=True)
+class SuiteEntry:
+    """One block of a suite (see the module docstring).
+
+    Attributes
+    ----------
+    problems, methods : tuple of str or None
+        Names; ``None`` means every registered problem / method.
+    params : mapping
+        Parameter name -> tuple of values swept (cross product), for the methods that have it.
+    seeds : tuple of int
+        Seeds (non-stochastic methods run only the first).
+    use_grid : bool
+        Also sweep each method's own ``grid`` (parameters not in ``params``).
+    """
+
+    problems: tuple[str, ...] | None = None
+    methods: tuple[str, ...] | None = None
+    params: Mapping[str, tuple[Any, ...]] = field(default_factory=dict)
+    seeds: tuple[int, ...] = (0, 1, 2)
+    use_grid: bool = True
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A named list of entries."""
+
+    name: str
+    description: str
+    entries: tuple[SuiteEntry, ...]
+
+
+_B_LEVELS = (0.0, 0.1, 0.2, 0.3, 0.4)
+_PAPER_DOYLE = (
+    SuiteEntry(problems=("doyle",), methods=("rl-search",),
+               params={"b": _B_LEVELS, "n_init": (30000,), "n_steps": (100,)},
+               seeds=tuple(range(20)), use_grid=False),
+    SuiteEntry(problems=("doyle",), methods=("lqg",), seeds=(0,), use_grid=False),
+)
+_PAPER_FLEXIBLE = (
+    SuiteEntry(problems=("flexible",), methods=("rl-search",),
+               params={"b": _B_LEVELS, "n_init": (10000,), "n_steps": (1000,)},
+               seeds=tuple(range(25)), use_grid=False),
+    SuiteEntry(problems=("flexible",), methods=("lqg",), seeds=(0,), use_grid=False),
+)
+
+SUITES: dict[str, Suite] = {
+    "quick": Suite("quick", "every problem x every method at its default grid, seeds 0-1 (a few minutes)",
+                   (SuiteEntry(seeds=(0, 1)),)),
+    "paper": Suite("paper", "the seed paper's experiments: rl-search at b in {0,...,0.4} and lqg, "
+                            "doyle (20 seeds) and flexible (25 seeds)", _PAPER_DOYLE + _PAPER_FLEXIBLE),
+    "paper-doyle": Suite("paper-doyle", "the paper suite, Doyle's example only", _PAPER_DOYLE),
+    "paper-flexible": Suite("paper-flexible", "the paper suite, the flexible system only", _PAPER_FLEXIBLE),
+}
+
+
+def get(name: str) -> Suite:
+    """The suite called ``name`` (`UnknownNameError` lists the known ones)."""
+    if name not in SUITES:
+        raise UnknownNameError("suite", name, list(SUITES))
+    return SUITES[name]
+
+
+def names() -> list[str]:
+    """Names of the built-in suites."""
+    return list(SUITES)

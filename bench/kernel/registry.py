@@ -1,0 +1,123 @@
+"""Discovery of built-in and plugin entries (problems, methods) with broken plugins kept visible.
+
+Built-ins are the modules of a package that define a module-level ``ENTRY`` attribute;
+plugins are entry points of a group (``lqgbench.methods``, ``lqgbench.problems``) whose
+object is either the entry itself or a zero-argument callable returning it. A plugin that
+fails to import or build becomes a `Broken` record that ``list`` shows with its error.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import traceback
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import Any, Callable, Generic, TypeVar
+
+from bench.kernel.errors import LqgBenchError, UnknownNameError
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Broken:
+    """A plugin or built-in that could not be loaded."""
+
+    name: str
+    source: str
+    error: str
+
+
+class BrokenEntryError(LqgBenchError, RuntimeError):
+    """Raised when a broken entry is asked for by name."""
+
+
+class Registry(Generic[T]):
+    """Name -> entry lookup over a package's modules and an entry-point group.
+
+    Parameters
+    ----------
+    kind : str
+        ``"problem"`` or ``"method"``; used in error messages.
+    package : str
+        Dotted package whose modules define ``ENTRY``.
+    group : str
+        Entry-point group for plugins.
+    validate : callable
+        Turns a loaded object into an entry (builds it if callable, checks its type)
+        and returns ``(name, entry)``; raises on anything invalid.
+    """
+
+    def __init__(self, kind: str, package: str, group: str, validate: Callable[[Any], tuple[str, T]]) -> None:
+        self.kind = kind
+        self.package = package
+        self.group = group
+        self._validate = validate
+        self._entries: dict[str, T] | None = None
+        self._sources: dict[str, str] = {}
+        self._broken: dict[str, Broken] = {}
+
+    def _load(self) -> dict[str, T]:
+        if self._entries is not None:
+            return self._entries
+        entries: dict[str, T] = {}
+        pkg = importlib.import_module(self.package)
+        for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda i: i.name):
+            if info.name.startswith("_"):
+                continue
+            source = f"{self.package}.{info.name}"
+            self._add(entries, source, info.name, lambda s=source: importlib.import_module(s), builtin=True)
+        for ep in sorted(entry_points(group=self.group), key=lambda e: e.name):
+            self._add(entries, f"plugin {ep.value} ({ep.dist.name if ep.dist else '?'})", ep.name, ep.load,
+                      builtin=False)
+        self._entries = entries
+        return entries
+
+    def _add(self, entries: dict[str, T], source: str, fallback: str, load: Callable[[], Any], *, builtin: bool) -> None:
+        try:
+            obj = load()
+            if builtin:
+                if not hasattr(obj, "ENTRY"):
+                    return  # a helper module, not an entry
+                obj = obj.ENTRY
+            name, entry = self._validate(obj)
+        except Exception:  # noqa: BLE001 - a broken plugin must not break the registry
+            err = traceback.format_exc(limit=3).strip().splitlines()[-1]
+            self._broken[fallback] = Broken(fallback, source, err)
+            return
+        if name in entries:
+            self._broken[f"{name} ({source})"] = Broken(name, source, f"duplicate {self.kind} name {name!r}, "
+                                                                      f"already defined by {self._sources[name]}")
+            return
+        entries[name] = entry
+        self._sources[name] = source
+
+    def names(self) -> list[str]:
+        """Names of the working entries, sorted."""
+        return sorted(self._load())
+
+    def get(self, name: str) -> T:
+        """The entry called ``name``; `UnknownNameError` or `BrokenEntryError` otherwise."""
+        entries = self._load()
+        if name in entries:
+            return entries[name]
+        if name in self._broken:
+            raise BrokenEntryError(f"{self.kind} {name!r} is broken: {self._broken[name].error}")
+        raise UnknownNameError(self.kind, name, list(entries))
+
+    def source(self, name: str) -> str:
+        """Module or plugin that defined ``name``."""
+        self._load()
+        return self._sources[name]
+
+    def broken(self) -> list[Broken]:
+        """Entries that failed to load, with their errors."""
+        self._load()
+        return list(self._broken.values())
+
+    def reset(self) -> None:
+        """Forget the cache (after installing a plugin in the same process)."""
+        self._entries = None
+        self._sources.clear()
+        self._broken.clear()

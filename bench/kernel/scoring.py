@@ -1,0 +1,236 @@
+"""The one scorer: every method's controller becomes numbers here and nowhere else.
+
+`score` checks closed-loop stability (spectral radius), computes the exact LQG cost from the
+closed-loop Lyapunov equation (seed appendix: ``J = tr(M X)``), the disk margins at the plant
+input (loop-at-a-time and, for several inputs, all channels at once) and the classical margins of
+each input loop. An unstable loop is a result (``stable=False``, cost ``inf``, margins 0), never an
+exception.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bench.kernel.closed_loop import ClosedLoop, interconnect
+from bench.kernel.controller import Controller
+from bench.kernel.errors import InvalidControllerError
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.lti import dlyap
+from bench.kernel.margins import (
+    ClassicalMargins,
+    DiskMargin,
+    classical_margins_from_sensitivity,
+    multiloop_disk_margin,
+    sensitivity_disk_margin,
+)
+from bench.kernel.simulate import simulate_cost
+
+
+@dataclass(frozen=True)
+class Scores:
+    """Everything the benchmark reports about one controller on one problem.
+
+    Attributes
+    ----------
+    stable : bool
+        Closed-loop spectral radius < 1.
+    spectral_radius : float
+        Largest closed-loop eigenvalue modulus.
+    cost : float
+        Exact average LQG cost ``lim 1/N E sum(x'Qx + u'Ru)``; ``inf`` if unstable.
+    cost_ratio : float
+        ``cost / J_lqg`` with ``J_lqg`` the problem's optimal (delayed-form) LQG cost.
+    alpha, m_d : float
+        Symmetric disk margin at the plant input and the seed's ``m_d = (2+alpha)/(2-alpha)``.
+        For several inputs: all channels varying at once (certified lower bound, see
+        `bench.kernel.margins.multiloop_disk_margin`).
+    disk_gain_low, disk_gain_high, disk_phase_margin_deg : float
+        What that disk guarantees.
+    alpha_loop : tuple of float
+        Loop-at-a-time disk margin of each input channel (others closed).
+    gain_margin_low, gain_margin_high, phase_margin_deg : float
+        Classical margins at the plant input; for several inputs the worst loop-at-a-time values.
+    gain_margin_low_freq, gain_margin_high_freq, phase_margin_freq : float
+        Where those margins occur (rad/s).
+    disk_margin_freq : float
+        Frequency (rad/s) of the worst disk perturbation.
+    cost_mc, cost_mc_halfwidth : float
+        Monte Carlo cost estimate and its 95% half-width, when requested.
+    """
+
+    stable: bool
+    spectral_radius: float
+    cost: float
+    cost_ratio: float
+    alpha: float
+    m_d: float
+    disk_gain_low: float
+    disk_gain_high: float
+    disk_phase_margin_deg: float
+    alpha_loop: tuple[float, ...]
+    gain_margin_low: float
+    gain_margin_high: float
+    phase_margin_deg: float
+    gain_margin_low_freq: float = math.nan
+    gain_margin_high_freq: float = math.nan
+    phase_margin_freq: float = math.nan
+    disk_margin_freq: float = math.nan
+    cost_mc: float = math.nan
+    cost_mc_halfwidth: float = math.nan
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python dict (tuples as lists) for storage."""
+        out = asdict(self)
+        out["alpha_loop"] = list(self.alpha_loop)
+        return out
+
+
+def closed_loop(problem: "Problem", controller: Controller) -> ClosedLoop:  # noqa: F821
+    """Interconnect ``problem``'s plant with ``controller`` (sizes and sample time checked)."""
+    if not math.isclose(controller.dt, problem.Ts, rel_tol=1e-9):
+        raise InvalidControllerError("controller.dt", f"is {controller.dt}, the problem samples at Ts = {problem.Ts}")
+    return interconnect(problem.A, problem.B, problem.Bw, problem.C, problem.D, controller)
+
+
+def exact_cost(problem: "Problem", controller: Controller) -> float:  # noqa: F821
+    """Exact average LQG cost of a controller (``inf`` if the loop is unstable).
+
+    ``J = tr(M X) + tr(Uv' R Uv V)`` where ``X = Acl X Acl' + Bw W Bw' + Bv V Bv'`` is the
+    stationary closed-loop covariance (seed appendix, Eq. SSCost) and the last term is the
+    direct sensor-noise feedthrough of a non-delayed controller.
+    """
+    cl = closed_loop(problem, controller)
+    if cl.spectral_radius() >= 1.0:
+        return math.inf
+    return _cost_of(cl, problem)
+
+
+def _cost_of(cl: ClosedLoop, problem: "Problem") -> float:  # noqa: F821
+    X = dlyap(cl.Acl, cl.state_noise(problem.W, problem.V))
+    M = cl.cost_weight(problem.Q, problem.R)
+    return float(np.trace(M @ X) + np.trace(cl.Uv.T @ problem.R @ cl.Uv @ problem.V))
+
+
+def input_sensitivity(cl: ClosedLoop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Realisation ``(A, B, C, D)`` of ``S_i`` from a plant-input disturbance to the plant input."""
+    return cl.Acl, cl.Bd_cl, cl.Ux, cl.F
+
+
+def score(problem: "Problem", controller: Controller, *, monte_carlo: "MonteCarlo | None" = None) -> Scores:  # noqa: F821
+    """Score ``controller`` on ``problem``.
+
+    Parameters
+    ----------
+    problem : problems.Problem
+        The LQG problem.
+    controller : Controller
+        Any discrete-time controller with the problem's sample time and sizes.
+    monte_carlo : bench.kernel.simulate.MonteCarlo, optional
+        If given, also estimate the cost by simulation (``cost_mc``, ``cost_mc_halfwidth``).
+
+    Returns
+    -------
+    Scores
+
+    Raises
+    ------
+    InvalidControllerError
+        If sizes or sample time do not match the problem (a stability failure is not an error).
+
+    Examples
+    --------
+    >>> import problems, bench
+    >>> from bench.kernel.lqg_solution import lqg_solution
+    >>> p = problems.get("doyle")
+    >>> s = bench.score(p, lqg_solution(p).controller)
+    >>> s.stable, round(s.cost_ratio, 12), round(s.m_d, 4)
+    (True, 1.0, 1.0007)
+    """
+    cl = closed_loop(problem, controller)
+    rho = cl.spectral_radius()
+    j_opt = lqg_solution(problem).cost
+    m = problem.n_inputs
+    if not rho < 1.0:
+        return Scores(stable=False, spectral_radius=rho, cost=math.inf, cost_ratio=math.inf, alpha=0.0, m_d=1.0,
+                      disk_gain_low=1.0, disk_gain_high=1.0, disk_phase_margin_deg=0.0, alpha_loop=(0.0,) * m,
+                      gain_margin_low=1.0, gain_margin_high=1.0, phase_margin_deg=0.0)
+    cost = _cost_of(cl, problem)
+    A, B, C, D = input_sensitivity(cl)
+    dt = problem.Ts
+    loops: list[DiskMargin] = []
+    classical: list[ClassicalMargins] = []
+    for i in range(m):
+        Bi, Ci, Di = B[:, [i]], C[[i], :], D[[i]][:, [i]]
+        loops.append(sensitivity_disk_margin(A, Bi, Ci, Di, dt))
+        classical.append(classical_margins_from_sensitivity(A, Bi, Ci, Di, dt))
+    disk = loops[0] if m == 1 else multiloop_disk_margin(A, B, C, D, dt)
+    worst_low = max(classical, key=lambda c: c.gain_low)
+    worst_high = min(classical, key=lambda c: c.gain_high)
+    worst_pm = min(classical, key=lambda c: c.phase_deg)
+    lo, hi = disk.gain_range
+    mc, hw = math.nan, math.nan
+    if monte_carlo is not None:
+        mc, hw = simulate_cost(cl, problem, monte_carlo)
+    return Scores(
+        stable=True,
+        spectral_radius=rho,
+        cost=cost,
+        cost_ratio=cost / j_opt,
+        alpha=disk.alpha,
+        m_d=disk.m_d,
+        disk_gain_low=lo,
+        disk_gain_high=hi,
+        disk_phase_margin_deg=disk.phase_margin_deg,
+        alpha_loop=tuple(d.alpha for d in loops),
+        gain_margin_low=worst_low.gain_low,
+        gain_margin_high=worst_high.gain_high,
+        phase_margin_deg=worst_pm.phase_deg,
+        gain_margin_low_freq=worst_low.freq_gain_low,
+        gain_margin_high_freq=worst_high.freq_gain_high,
+        phase_margin_freq=worst_pm.freq_phase,
+        disk_margin_freq=disk.frequency,
+        cost_mc=mc,
+        cost_mc_halfwidth=hw,
+    )
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The problem's optimal LQG controller as the scorer sees it: the reference every row carries.
+
+    Attributes
+    ----------
+    cost : float
+        ``J_lqg``, the optimal (delayed-form) LQG cost; ``cost_ratio`` is relative to it.
+    m_d : float
+        The optimal LQG controller's disk gain margin ``m_d`` at the plant input (scored by `score`).
+    """
+
+    cost: float
+    m_d: float
+
+
+_REFERENCES: dict[str, Reference] = {}
+
+
+def lqg_reference(problem: "Problem") -> Reference:  # noqa: F821
+    """The `Reference` of ``problem`` (cached per problem data): stored with every row so that the
+    report draws the LQG lines and ratios without solving anything.
+
+    Examples
+    --------
+    >>> import problems
+    >>> ref = lqg_reference(problems.get("doyle"))
+    >>> round(ref.m_d, 5)
+    1.00065
+    """
+    key = problem.fingerprint()
+    if key not in _REFERENCES:
+        sol = lqg_solution(problem)
+        _REFERENCES[key] = Reference(cost=float(sol.cost), m_d=float(score(problem, sol.controller).m_d))
+    return _REFERENCES[key]

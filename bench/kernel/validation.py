@@ -1,0 +1,70 @@
+"""Matrix checks shared by problem and controller validation; each error names the field."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from bench.kernel.errors import InvalidDataError
+
+
+def as_matrix(
+    value: Any,
+    field: str,
+    *,
+    rows: int | None = None,
+    cols: int | None = None,
+    error: type[InvalidDataError] = InvalidDataError,
+) -> np.ndarray:
+    """Return ``value`` as a finite 2-D float array, checking its shape.
+
+    Scalars become 1x1 matrices and 1-D arrays become columns, so ``R=1`` and
+    ``B=[0.1, 0.2]`` are accepted as the paper writes them.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise error(field, f"not a numeric matrix ({exc})") from None
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    elif arr.ndim == 1:
+        arr = arr.reshape(-1, 1)
+    elif arr.ndim != 2:
+        raise error(field, f"expected a 2-D matrix, got an array with {arr.ndim} dimensions")
+    if not np.all(np.isfinite(arr)):
+        raise error(field, "contains NaN or infinite entries")
+    if rows is not None and arr.shape[0] != rows:
+        raise error(field, f"expected {rows} rows, got shape {arr.shape}")
+    if cols is not None and arr.shape[1] != cols:
+        raise error(field, f"expected {cols} columns, got shape {arr.shape}")
+    arr.setflags(write=False)
+    return arr
+
+
+def check_symmetric(
+    mat: np.ndarray, field: str, *, error: type[InvalidDataError] = InvalidDataError
+) -> None:
+    """Raise unless ``mat`` is square and symmetric to 1e-10 relative."""
+    if mat.shape[0] != mat.shape[1]:
+        raise error(field, f"must be square, got shape {mat.shape}")
+    scale = max(1.0, float(np.max(np.abs(mat))))
+    if np.max(np.abs(mat - mat.T)) > 1e-10 * scale:
+        raise error(field, "must be symmetric")
+
+
+def check_definite(
+    mat: np.ndarray,
+    field: str,
+    *,
+    strict: bool,
+    error: type[InvalidDataError] = InvalidDataError,
+) -> None:
+    """Raise unless symmetric ``mat`` is positive semidefinite (or definite if ``strict``)."""
+    check_symmetric(mat, field, error=error)
+    eigs = np.linalg.eigvalsh(0.5 * (mat + mat.T))
+    scale = max(1.0, float(np.max(np.abs(eigs))))
+    if strict and eigs.min() <= 1e-12 * scale:
+        raise error(field, f"must be positive definite (smallest eigenvalue {eigs.min():.3g})")
+    if not strict and eigs.min() < -1e-10 * scale:
+        raise error(field, f"must be positive semidefinite (smallest eigenvalue {eigs.min():.3g})")

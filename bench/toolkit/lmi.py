@@ -1,0 +1,223 @@
+"""LMI building blocks for full-order discrete-time output-feedback synthesis (cvxpy + Clarabel).
+
+Change of variables of Scherer, Gahinet & Chilali, 'Multiobjective output-feedback control via
+LMI optimization', IEEE TAC 42(7), 1997 (Section IV; written here for discrete time as in
+Scherer & Weiland, 'Linear Matrix Inequalities in Control', lecture notes, Sec. 4.2). With the
+closed-loop Lyapunov matrix partitioned as ``Xcl = [[Y, N], [N', *]]``,
+``Xcl^-1 = [[X, M], [M', *]]`` and ``Pi1 = [[X, I], [M', 0]]``, the congruence by ``Pi1`` turns
+
+* the discrete bounded-real lemma ``||T||_inf < gamma`` (with ``Acl'XclAcl - Xcl + ... < 0``)
+  ``[[Xcl, Xcl Acl, Xcl Bcl, 0], [*, Xcl, 0, Ccl'], [*, *, gamma I, Dcl'], [*, *, *, gamma I]] > 0``
+* and the discrete H2 bound ``||T||_2^2 < trace(Z)`` (``Xcl^-1`` above the controllability Gramian)
+  ``[[Xcl, Xcl Acl, Xcl Bcl], [*, Xcl, 0], [*, *, I]] > 0``, ``[[Z, Ccl, Dcl], [*, Xcl^-1, 0], [*, *, I]] > 0``
+
+into LMIs in ``X, Y, Ahat, Bhat, Chat, Dhat`` (the ``outer`` blocks below). Fixing ``Dhat = 0``
+gives a strictly proper (delayed-form) controller, the benchmark's convention. The controller
+is recovered from ``N M' = I - Y X`` (`reconstruct`).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+
+from bench.kernel.controller import Controller
+from bench.kernel.errors import InvalidDataError, MethodError
+from bench.toolkit.generalized_plant import GeneralizedPlant
+
+FORMS = ("delayed", "current")
+
+
+@dataclass
+class LmiVariables:
+    """The linearising variables (cvxpy expressions); ``Dh`` is a constant zero in the delayed form."""
+
+    X: cp.Variable
+    Y: cp.Variable
+    Ah: cp.Variable
+    Bh: cp.Variable
+    Ch: cp.Variable
+    Dh: Any
+    form: str
+
+
+def variables(P: GeneralizedPlant, form: str = "delayed") -> LmiVariables:
+    """Fresh variables sized for ``P`` (``form``: ``"delayed"`` fixes ``Dhat = 0``)."""
+    if form not in FORMS:
+        raise InvalidDataError("form", f"must be one of {FORMS}, got {form!r}")
+    n, m, p = P.A.shape[0], P.B2.shape[1], P.C2.shape[0]
+    Dh = cp.Variable((m, p)) if form == "current" else np.zeros((m, p))
+    return LmiVariables(X=cp.Variable((n, n), symmetric=True), Y=cp.Variable((n, n), symmetric=True),
+                        Ah=cp.Variable((n, n)), Bh=cp.Variable((n, p)), Ch=cp.Variable((m, n)), Dh=Dh, form=form)
+
+
+def outer(P: GeneralizedPlant, v: LmiVariables) -> tuple[Any, Any, Any, Any, Any]:
+    """``Pi1' Xcl Pi1``, ``Pi1' Xcl Acl Pi1``, ``Pi1' Xcl Bcl``, ``Ccl Pi1``, ``Dcl`` as affine expressions."""
+    A, B1, B2, C1, C2 = P.A, P.B1, P.B2, P.C1, P.C2
+    D11, D12, D21 = P.D11, P.D12, P.D21
+    n = A.shape[0]
+    eye = np.eye(n)
+    XX = cp.bmat([[v.X, eye], [eye, v.Y]])
+    AA = cp.bmat([[A @ v.X + B2 @ v.Ch, A + B2 @ v.Dh @ C2], [v.Ah, v.Y @ A + v.Bh @ C2]])
+    BB = cp.bmat([[B1 + B2 @ v.Dh @ D21], [v.Y @ B1 + v.Bh @ D21]])
+    CC = cp.hstack([C1 @ v.X + D12 @ v.Ch, C1 + D12 @ v.Dh @ C2])
+    DD = D11 + D12 @ v.Dh @ D21
+    return XX, AA, BB, CC, DD
+
+
+def _sym(M: Any) -> Any:
+    return 0.5 * (M + M.T)
+
+
+def hinf_constraint(P: GeneralizedPlant, v: LmiVariables, gamma: Any, eps: float = 0.0) -> list[Any]:
+    """``||T_zw||_inf <= gamma`` for the closed loop of ``P`` (``gamma`` a float or scalar variable)."""
+    XX, AA, BB, CC, DD = outer(P, v)
+    nw, nz, n2 = P.B1.shape[1], P.C1.shape[0], 2 * P.A.shape[0]
+    M = cp.bmat([
+        [XX, AA, BB, np.zeros((n2, nz))],
+        [AA.T, XX, np.zeros((n2, nw)), CC.T],
+        [BB.T, np.zeros((nw, n2)), gamma * np.eye(nw), DD.T],
+        [np.zeros((nz, n2)), CC, DD, gamma * np.eye(nz)],
+    ])
+    return [_sym(M) >> eps * np.eye(M.shape[0])]
+
+
+def h2_constraint(P: GeneralizedPlant, v: LmiVariables, eps: float = 0.0) -> tuple[list[Any], Any]:
+    """Constraints and the bound ``trace(Z) >= ||T_zw||_2^2`` (the LQG cost for `h2_channel`)."""
+    XX, AA, BB, CC, DD = outer(P, v)
+    nw, nz, n2 = P.B1.shape[1], P.C1.shape[0], 2 * P.A.shape[0]
+    Z = cp.Variable((nz, nz), symmetric=True)
+    M1 = cp.bmat([[XX, AA, BB], [AA.T, XX, np.zeros((n2, nw))], [BB.T, np.zeros((nw, n2)), np.eye(nw)]])
+    M2 = cp.bmat([[Z, CC, DD], [CC.T, XX, np.zeros((n2, nw))], [DD.T, np.zeros((nw, n2)), np.eye(nw)]])
+    return [_sym(M1) >> eps * np.eye(M1.shape[0]), _sym(M2) >> eps * np.eye(M2.shape[0])], cp.trace(Z)
+
+
+def run_clarabel(problem: cp.Problem) -> None:
+    """``problem.solve(solver=CLARABEL)`` without cvxpy's "may be inaccurate" warning: every caller
+    checks ``problem.status`` itself and reports an inaccurate solve as such."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+        problem.solve(solver=cp.CLARABEL)
+
+
+@dataclass(frozen=True)
+class GammaSolution:
+    """Result of `min_gamma`.
+
+    Attributes
+    ----------
+    gamma_opt : float
+        The least ``gamma`` found (rescaled re-solve, status ``optimal``).
+    gamma_used : float
+        ``margin * gamma_opt``, the level at which the controller was reconstructed.
+    controller : Controller
+        The reconstructed controller.
+    iterations : int
+        Clarabel iterations of the three solves together.
+    statuses : tuple of str
+        cvxpy's status of each solve: gamma minimisation, rescaled re-solve, reconstruction.
+    """
+
+    gamma_opt: float
+    gamma_used: float
+    controller: Controller
+    iterations: int
+    statuses: tuple[str, str, str]
+
+    @property
+    def status(self) -> str:
+        """The statuses as one string, e.g. ``"optimal_inaccurate, optimal, optimal"``."""
+        return ", ".join(self.statuses)
+
+
+def solve(problem: cp.Problem, what: str) -> int:
+    """Solve with Clarabel; anything but ``optimal`` raises `MethodError`. Returns the iteration count."""
+    try:
+        run_clarabel(problem)
+    except cp.error.SolverError as exc:
+        raise MethodError(f"{what}: Clarabel failed ({exc})") from exc
+    if problem.status != cp.OPTIMAL:
+        raise MethodError(f"{what}: SDP status {problem.status!r} (need 'optimal')")
+    stats = problem.solver_stats
+    return int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
+
+
+def reconstruct(P: GeneralizedPlant, v: LmiVariables) -> Controller:
+    """The controller ``(AK, BK, CK, DK)`` from solved variables (inverting the change of variables).
+
+    ``N M' = I - Y X`` is split by an SVD (balanced factors); then ``DK = Dhat``,
+    ``CK = (Chat - DK C2 X) M'^-1``, ``BK = N^-1 (Bhat - Y B2 DK)`` and
+    ``AK = N^-1 (Ahat - N BK C2 X - Y B2 CK M' - Y (A + B2 DK C2) X) M'^-1``.
+    """
+    A, B2, C2 = P.A, P.B2, P.C2
+    X, Y = _value(v.X), _value(v.Y)
+    X, Y = 0.5 * (X + X.T), 0.5 * (Y + Y.T)
+    Ah, Bh, Ch = _value(v.Ah), _value(v.Bh), _value(v.Ch)
+    DK = _value(v.Dh) if isinstance(v.Dh, cp.Expression) else np.asarray(v.Dh, dtype=float)
+    U, s, Vt = np.linalg.svd(np.eye(A.shape[0]) - Y @ X)
+    if s[-1] <= 1e-12 * max(1.0, s[0]):
+        raise MethodError("LMI reconstruction: I - Y X is singular (controller of reduced order needed)")
+    N = U * np.sqrt(s)
+    Mt = np.sqrt(s)[:, None] * Vt  # M'
+    Ninv = (U / np.sqrt(s)).T
+    Mtinv = Vt.T / np.sqrt(s)
+    CK = (Ch - DK @ C2 @ X) @ Mtinv
+    BK = Ninv @ (Bh - Y @ B2 @ DK)
+    AK = Ninv @ (Ah - N @ BK @ C2 @ X - Y @ B2 @ CK @ Mt - Y @ (A + B2 @ DK @ C2) @ X) @ Mtinv
+    return Controller(AK=AK, BK=BK, CK=CK, DK=DK, dt=P.dt)
+
+
+def _value(expr: Any) -> np.ndarray:
+    val = expr.value
+    if val is None:
+        raise MethodError("LMI reconstruction: the SDP returned no value")
+    return np.atleast_2d(np.asarray(val, dtype=float))
+
+
+def min_gamma(P: GeneralizedPlant, form: str = "delayed", *, margin: float = 1.002,
+              extra: Any = None) -> GammaSolution:
+    """Minimise ``gamma`` with ``||T_zw||_inf <= gamma`` and reconstruct a controller at ``margin * gamma``.
+
+    Steps (numerical care): (1) minimise ``gamma``; (2) rescale the exogenous channels by
+    ``1/sqrt(gamma_1)`` so that the optimum is near 1 and minimise again, which is what is
+    reported (status must be ``optimal``); (3) solve the feasibility problem at
+    ``margin * gamma_opt`` (strictly inside the feasible set, so well posed) and reconstruct.
+    ``extra(P, v)`` may return further constraints on the variables (used by the mixed design).
+
+    Returns
+    -------
+    GammaSolution
+    """
+    def _minimise(plant: GeneralizedPlant, strict: bool) -> tuple[float, int, str]:
+        v = variables(plant, form)
+        g = cp.Variable()
+        cons = hinf_constraint(plant, v, g) + (extra(plant, v) if extra else [])
+        prob = cp.Problem(cp.Minimize(g), cons)
+        if strict:
+            return float(g.value) if solve(prob, "H-infinity LMI (gamma minimisation)") >= 0 else 0.0, \
+                int(prob.solver_stats.num_iters or 0), str(prob.status)
+        try:
+            run_clarabel(prob)
+        except cp.error.SolverError as exc:
+            raise MethodError(f"H-infinity LMI: Clarabel failed ({exc})") from exc
+        if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or g.value is None:
+            raise MethodError(f"H-infinity LMI (gamma minimisation): SDP status {prob.status!r}")
+        return float(g.value), int(prob.solver_stats.num_iters or 0), str(prob.status)
+
+    g1, it1, st1 = _minimise(P, strict=False)
+    if not g1 > 0:
+        raise MethodError(f"H-infinity LMI: non-positive gamma {g1!r}")
+    s = 1.0 / np.sqrt(g1)
+    Ps = P.scaled({"": s}, {"": s})
+    g2, it2, st2 = _minimise(Ps, strict=True)
+    gamma_opt = g2 * g1
+    v = variables(Ps, form)
+    cons = hinf_constraint(Ps, v, margin * g2) + (extra(Ps, v) if extra else [])
+    feasibility = cp.Problem(cp.Minimize(0), cons)
+    it3 = solve(feasibility, "H-infinity LMI (reconstruction at margin * gamma)")
+    return GammaSolution(gamma_opt, margin * gamma_opt, reconstruct(Ps, v), it1 + it2 + it3,
+                         (st1, st2, str(feasibility.status)))

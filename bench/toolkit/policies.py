@@ -1,0 +1,302 @@
+"""Policy parametrisations ``theta -> (AK, BK, CK)`` for policy search (seed Section III-B and IV).
+
+Every parametrisation here is *affine* in ``theta``: each entry of ``AK``, ``BK``, ``CK`` is a
+constant plus a linear combination of the ``theta_i``. That one representation evaluates on a
+single numpy vector, on a batch ``(N, n_theta)`` of vectors, and on casadi symbols (``SX``/``MX``),
+so the same object feeds the exact reward oracle (automatic differentiation), rollout-based
+searches and the final `Controller`. The feedthrough is zero: the seed's delayed form.
+
+Built-in forms (`make`):
+
+``companion``  (SISO, any order ``k``; the seed's Doyle form, Eq. (lqgcanon), for ``k = 2``)
+    ``AK`` has ones on the sub-diagonal and last column ``theta_1..theta_k``, ``BK = e_1``,
+    ``CK = [theta_{k+1} .. theta_{2k}]``.
+``controllable``  (SISO, any order ``k``; the seed's flexible-system form (Section IV) for ``k = 3``)
+    ``AK`` has ones on the super-diagonal and last row ``theta_1..theta_k``, ``BK = e_k``,
+    ``CK = [theta_{k+1} .. theta_{2k}]``.
+``block-companion``  (MIMO, ``p`` outputs, ``m`` inputs, ``q`` blocks, order ``k = q p``)
+    The block version of ``companion``: ``AK`` has ``p x p`` identity blocks on the block
+    sub-diagonal and a free last block column ``[T_1; ..; T_q]``, ``BK = [I_p; 0; ..; 0]``
+    (the normalisation that removes most of the similarity freedom), ``CK`` free (``m x k``).
+    ``theta`` lists ``T_1..T_q`` (row-major) and then ``CK`` (row-major); ``n_theta = q p^2 + m q p``.
+    For ``p = m = 1`` it is exactly ``companion``.
+
+Both SISO forms realise every strictly proper transfer function of McMillan degree ``<= k``
+(``k`` denominator and ``k`` numerator coefficients), so ``2k`` parameters are not redundant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bench.kernel.controller import Controller
+from bench.kernel.errors import InvalidDataError, UnknownNameError
+
+# (matrix index 0/1/2 = AK/BK/CK, row, column, theta index, coefficient)
+_Term = tuple[int, int, int, int, float]
+
+KINDS = ("companion", "controllable", "block-companion")
+
+
+@dataclass(frozen=True, eq=False)
+class Parametrisation:
+    """An affine policy parametrisation ``theta -> (AK(theta), BK(theta), CK(theta))``.
+
+    Parameters
+    ----------
+    name : str
+        Short id, e.g. ``"companion-2"``.
+    order : int
+        Controller order ``k``.
+    n_inputs, n_outputs : int
+        Plant inputs ``m`` (rows of ``CK``) and measurements ``p`` (columns of ``BK``).
+    offsets : tuple of numpy.ndarray
+        Constant parts of ``AK`` (k, k), ``BK`` (k, p), ``CK`` (m, k).
+    terms : tuple
+        ``(matrix, row, col, theta_index, coefficient)`` entries of the linear part.
+    n_theta : int
+        Length of ``theta``.
+    labels : tuple of str
+        One label per ``theta`` entry (which matrix entry it is).
+
+    Examples
+    --------
+    >>> from bench.toolkit.policies import make
+    >>> par = make("companion", order=2)
+    >>> AK, BK, CK = par.matrices([-0.1095, -0.0491, -21.02, 23.21])
+    >>> AK.tolist(), BK.ravel().tolist(), CK.tolist()
+    ([[0.0, -0.1095], [1.0, -0.0491]], [1.0, 0.0], [[-21.02, 23.21]])
+    """
+
+    name: str
+    order: int
+    n_inputs: int
+    n_outputs: int
+    offsets: tuple[np.ndarray, np.ndarray, np.ndarray]
+    terms: tuple[_Term, ...]
+    n_theta: int
+    labels: tuple[str, ...] = field(default=())
+
+    @property
+    def sizes(self) -> tuple[tuple[int, int], tuple[int, int], tuple[int, int]]:
+        """Shapes of ``(AK, BK, CK)``."""
+        return tuple(o.shape for o in self.offsets)  # type: ignore[return-value]
+
+    # ------------------------------------------------------------- numpy
+    def check(self, theta: Any, field_name: str = "theta") -> np.ndarray:
+        """``theta`` as a float array whose last axis has length ``n_theta`` (else `InvalidDataError`)."""
+        arr = np.asarray(theta, dtype=float)
+        if arr.ndim == 0 or arr.shape[-1] != self.n_theta:
+            raise InvalidDataError(field_name, f"{self.name} needs {self.n_theta} parameters per policy, "
+                                               f"got shape {arr.shape}")
+        return arr
+
+    def matrices_batch(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(AK, BK, CK)`` stacked for a batch ``theta`` of shape (N, n_theta)."""
+        theta = self.check(theta)
+        if theta.ndim != 2:
+            raise InvalidDataError("theta", f"a batch must have shape (N, {self.n_theta}), got {theta.shape}")
+        N = theta.shape[0]
+        mats = [np.broadcast_to(o, (N,) + o.shape).copy() for o in self.offsets]
+        for mat, r, c, i, coef in self.terms:
+            mats[mat][:, r, c] += coef * theta[:, i]
+        return mats[0], mats[1], mats[2]
+
+    def matrices(self, theta: Any) -> tuple[Any, Any, Any]:
+        """``(AK, BK, CK)`` for one ``theta``: numpy arrays, or casadi matrices for a casadi symbol."""
+        if _is_casadi(theta):
+            import casadi as ca
+
+            if theta.numel() != self.n_theta:
+                raise InvalidDataError("theta", f"{self.name} needs {self.n_theta} parameters, got {theta.numel()}")
+            cls = type(theta)
+            mats = [cls(ca.DM(o)) for o in self.offsets]
+            for mat, r, c, i, coef in self.terms:
+                mats[mat][r, c] = mats[mat][r, c] + coef * theta[i]
+            return mats[0], mats[1], mats[2]
+        AK, BK, CK = self.matrices_batch(self.check(theta).reshape(1, -1))
+        return AK[0], BK[0], CK[0]
+
+    def controller(self, theta: Any, dt: float) -> Controller:
+        """The `Controller` ``z+ = AK z + BK y``, ``u = CK z`` for one ``theta`` (numpy)."""
+        theta = self.check(theta)
+        if theta.ndim != 1:
+            raise InvalidDataError("theta", f"one policy needs shape ({self.n_theta},), got {theta.shape}")
+        AK, BK, CK = self.matrices(theta)
+        return Controller(AK=AK, BK=BK, CK=CK, dt=dt)
+
+    @property
+    def key(self) -> tuple[Any, ...]:
+        """Hashable identity of the map ``theta -> (AK, BK, CK)`` (equal forms share compiled oracles)."""
+        return (self.name, self.order, self.n_inputs, self.n_outputs, self.terms,
+                tuple(o.tobytes() for o in self.offsets))
+
+    def to_dict(self) -> dict[str, Any]:
+        """Enough to rebuild with `make`: kind, order, sizes."""
+        kind = self.name.rsplit("-", 1)[0]
+        return {"kind": kind, "order": self.order, "n_inputs": self.n_inputs, "n_outputs": self.n_outputs,
+                "n_theta": self.n_theta}
+
+    def __repr__(self) -> str:
+        return (f"Parametrisation({self.name!r}, order={self.order}, inputs={self.n_inputs}, "
+                f"outputs={self.n_outputs}, n_theta={self.n_theta})")
+
+
+def _is_casadi(x: Any) -> bool:
+    return type(x).__module__.startswith("casadi")
+
+
+def _build(name: str, k: int, m: int, p: int, a0: np.ndarray, b0: np.ndarray, c0: np.ndarray,
+           terms: list[_Term]) -> Parametrisation:
+    offsets = tuple(np.asarray(o, dtype=float) for o in (a0, b0, c0))
+    for o in offsets:
+        o.setflags(write=False)
+    labels = [""] * (max(t[3] for t in terms) + 1)
+    for mat, r, c, i, _ in terms:
+        labels[i] = f"{('AK', 'BK', 'CK')[mat]}[{r},{c}]"
+    return Parametrisation(name=name, order=k, n_inputs=m, n_outputs=p, offsets=offsets,  # type: ignore[arg-type]
+                           terms=tuple(terms), n_theta=len(labels), labels=tuple(labels))
+
+
+def companion(order: int) -> Parametrisation:
+    """SISO companion form of order ``k`` (the seed's Doyle form for ``k = 2``; see module docstring)."""
+    k = _check_order(order)
+    a0 = np.zeros((k, k))
+    a0[np.arange(1, k), np.arange(k - 1)] = 1.0
+    b0 = np.zeros((k, 1))
+    b0[0, 0] = 1.0
+    terms = [(0, r, k - 1, r, 1.0) for r in range(k)] + [(2, 0, c, k + c, 1.0) for c in range(k)]
+    return _build(f"companion-{k}", k, 1, 1, a0, b0, np.zeros((1, k)), terms)
+
+
+def controllable(order: int) -> Parametrisation:
+    """SISO controllable canonical form of order ``k`` (the seed's flexible-system form for ``k = 3``)."""
+    k = _check_order(order)
+    a0 = np.zeros((k, k))
+    a0[np.arange(k - 1), np.arange(1, k)] = 1.0
+    b0 = np.zeros((k, 1))
+    b0[k - 1, 0] = 1.0
+    terms = [(0, k - 1, c, c, 1.0) for c in range(k)] + [(2, 0, c, k + c, 1.0) for c in range(k)]
+    return _build(f"controllable-{k}", k, 1, 1, a0, b0, np.zeros((1, k)), terms)
+
+
+def block_companion(blocks: int, n_inputs: int, n_outputs: int) -> Parametrisation:
+    """MIMO block-companion form with ``blocks`` blocks of size ``n_outputs`` (order ``blocks * n_outputs``)."""
+    q = _check_order(blocks)
+    m, p = int(n_inputs), int(n_outputs)
+    if m < 1 or p < 1:
+        raise InvalidDataError("n_inputs/n_outputs", f"must be >= 1, got {n_inputs}, {n_outputs}")
+    k = q * p
+    a0 = np.zeros((k, k))
+    for j in range(1, q):
+        a0[j * p:(j + 1) * p, (j - 1) * p:j * p] = np.eye(p)
+    b0 = np.zeros((k, p))
+    b0[:p, :p] = np.eye(p)
+    terms: list[_Term] = []
+    idx = 0
+    for r in range(k):                      # last block column [T_1; ..; T_q], row-major
+        for c in range(k - p, k):
+            terms.append((0, r, c, idx, 1.0))
+            idx += 1
+    for r in range(m):                      # CK, row-major
+        for c in range(k):
+            terms.append((2, r, c, idx, 1.0))
+            idx += 1
+    return _build(f"block-companion-{k}", k, m, p, a0, b0, np.zeros((m, k)), terms)
+
+
+def make(kind: str, order: int, n_inputs: int = 1, n_outputs: int = 1) -> Parametrisation:
+    """Build a parametrisation by name.
+
+    Parameters
+    ----------
+    kind : {"companion", "controllable", "block-companion"}
+        The form (module docstring).
+    order : int
+        Controller order ``k``. For ``block-companion`` it must be a multiple of ``n_outputs``.
+    n_inputs, n_outputs : int
+        Plant input and measurement counts; the SISO forms need both equal to 1.
+
+    Raises
+    ------
+    UnknownNameError
+        For an unknown ``kind``.
+    InvalidDataError
+        For an order that does not fit the form or sizes a SISO form cannot serve.
+    """
+    order = _check_order(order)
+    if kind == "block-companion":
+        if order % int(n_outputs):
+            raise InvalidDataError("order", f"block-companion needs a multiple of n_outputs = {n_outputs}, got {order}")
+        return block_companion(order // int(n_outputs), n_inputs, n_outputs)
+    if kind not in KINDS:
+        raise UnknownNameError("parametrisation", kind, KINDS)
+    if (n_inputs, n_outputs) != (1, 1):
+        raise InvalidDataError("parametrisation", f"{kind} is single-input single-output; the problem has "
+                                                  f"{n_inputs} inputs and {n_outputs} outputs (use block-companion)")
+    return companion(order) if kind == "companion" else controllable(order)
+
+
+def _check_order(order: Any) -> int:
+    try:
+        k = int(order)
+    except (TypeError, ValueError):
+        raise InvalidDataError("order", f"must be a positive integer, got {order!r}") from None
+    if k != order or k < 1:
+        raise InvalidDataError("order", f"must be a positive integer, got {order!r}")
+    return k
+
+
+# ------------------------------------------------------------- search configuration
+#: The seed's policy forms and search boxes H (configuration of a search, not model data): Doyle,
+#: Section III-B (companion form, theta in R^4); flexible, Section IV (controllable form, R^6).
+SEED_SEARCH: dict[str, dict[str, Any]] = {
+    "doyle": {"parametrisation": "companion", "order": 2,
+              "box_low": (-0.2, -0.2, -40.0, 0.0), "box_high": (0.0, 0.0, 0.0, 40.0)},
+    "flexible": {"parametrisation": "controllable", "order": 3,
+                 "box_low": (0.0, -2.0, 0.0, -0.1, 0.0, -0.3), "box_high": (1.0, 0.0, 2.0, 0.0, 0.3, 0.0)},
+}
+# Generic box for problems without a seed box: AK's free entries in [-0.5, 0.5], CK in [-1, 1].
+# A guess; a search that finds nothing stabilising in it fails with a clear error.
+_GENERIC_AK, _GENERIC_CK = 0.5, 1.0
+
+
+def search_defaults(problem_name: str) -> dict[str, Any]:
+    """The seed's ``parametrisation``, ``order``, ``box_low``, ``box_high`` for a problem ({} if none)."""
+    return dict(SEED_SEARCH.get(problem_name, {}))
+
+
+def search_form(kind: str, order: int, n_inputs: int, n_outputs: int) -> Parametrisation:
+    """The policy form a search uses: ``kind="auto"`` is ``companion`` for SISO, else
+    ``block-companion``; ``order=0`` means ``2 * n_outputs``."""
+    if kind == "auto":
+        kind = "companion" if (n_inputs, n_outputs) == (1, 1) else "block-companion"
+    return make(kind, int(order) or 2 * n_outputs, n_inputs, n_outputs)
+
+
+def search_box(box_low: Any, box_high: Any, par: Parametrisation) -> tuple[np.ndarray, np.ndarray]:
+    """The search hypercube ``H`` as arrays; empty bounds give the generic box for ``par``.
+
+    Raises
+    ------
+    InvalidDataError
+        Naming ``box_low``/``box_high`` for a wrong length, non-finite entries or ``high < low``.
+    """
+    low, high = tuple(box_low), tuple(box_high)
+    if not low and not high:
+        r = np.array([_GENERIC_AK if label.startswith("AK") else _GENERIC_CK for label in par.labels])
+        return -r, r
+    lo, hi = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
+    for name, v in (("box_low", lo), ("box_high", hi)):
+        if v.shape != (par.n_theta,) or not np.all(np.isfinite(v)):
+            raise InvalidDataError(name, f"needs {par.n_theta} finite entries for {par.name}, got {list(v.ravel())}")
+    if np.any(hi < lo):
+        raise InvalidDataError("box_high", "must be >= box_low entrywise")
+    return lo, hi
+
+
+__all__ = ["KINDS", "SEED_SEARCH", "Parametrisation", "block_companion", "companion", "controllable", "make",
+           "search_box", "search_defaults", "search_form"]
