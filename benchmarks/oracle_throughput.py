@@ -34,11 +34,11 @@ import scipy.linalg
 import problems
 from bench.toolkit.oracle import PolicyOracle, adjoint_gradient, closed_loop_data
 from bench.toolkit.policies import make
-from methods.rl_search import RLSearch
+from methods.rl_search import RlSearch
 
 
 def _box(name: str) -> tuple[np.ndarray, np.ndarray, str, int]:
-    d = RLSearch().defaults_for(name)
+    d = RlSearch().defaults_for(name)
     return np.array(d["box_low"], float), np.array(d["box_high"], float), d["parametrisation"], d["order"]
 
 

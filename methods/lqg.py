@@ -14,7 +14,7 @@ from bench.kernel.lqg_solution import lqg_solution
 from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
 
 
-class LQG(ModelBasedMethod):
+class Lqg(ModelBasedMethod):
     """Optimal delayed-form LQG controller (no parameters)."""
 
     name: ClassVar[str] = "lqg"
@@ -30,4 +30,4 @@ class LQG(ModelBasedMethod):
                          info={"K": sol.K.tolist(), "L": sol.L.tolist()})
 
 
-ENTRY = LQG
+ENTRY = Lqg

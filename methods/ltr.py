@@ -56,7 +56,7 @@ def ltr_gains(problem: Any, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return np.asarray(K), M, Pe
 
 
-class LTR(ModelBasedMethod):
+class Ltr(ModelBasedMethod):
     """LQG with a Kalman filter for fictitious input noise (input-side loop-transfer recovery)."""
 
     name: ClassVar[str] = "ltr"
@@ -90,4 +90,4 @@ class LTR(ModelBasedMethod):
                          info={"form": form})
 
 
-ENTRY = LTR
+ENTRY = Ltr

@@ -61,7 +61,7 @@ _PERTURBATIONS = ("episode", "quadrature", "disk", "step")
 _RULES = ("fixed", "backtracking")
 
 
-class RLSearch(ModelFreeMethod):
+class RlSearch(ModelFreeMethod):
     """Random-initialisation gradient descent on the exact LQG cost of a fixed-order policy."""
 
     name: ClassVar[str] = "rl-search"
@@ -246,4 +246,4 @@ class _Sampler:
         return gains, np.zeros_like(gains), np.full(self.n, 1.0 / self.n)
 
 
-ENTRY = RLSearch
+ENTRY = RlSearch

@@ -77,9 +77,10 @@ def test_export_jsonl_and_csv(db, capsys, tmp_path):
     assert rc == 0
     rows = {r["method"]: r for r in map(json.loads, out.splitlines())}  # strict JSON: no NaN/Infinity tokens
     keys = ("problem method params seed status error cost cost_ratio alpha m_d gain_margin_low gain_margin_high "
-            "phase_margin_deg controller").split()
+            "phase_margin_deg controller solver_status access series lqg_cost lqg_m_d").split()
     for r in rows.values():
         assert set(keys) <= set(r)
+        assert r["solver_status"] and r["access"] == "model-based"
         assert {"AK", "BK", "CK", "DK"} <= set(r["controller"])
     assert rows["t-unstable"]["cost"] == "inf" and rows["t-unstable"]["status"] == "failed"
     assert rows["lqg"]["cost_mc"] is None  # nan -> null

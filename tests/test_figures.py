@@ -175,3 +175,11 @@ def test_registered_in_report(tmp_path: Path) -> None:
     name = "doyle_rl-search_md_vs_b.png"
     assert f"(figures/{name})" in text and (tmp_path / "docs" / "figures" / name).is_file()
     assert "Report errors" not in text or "bench.report.perturbation_figures" not in text.split("Report errors", 1)[1]
+
+
+def test_levels_without_a_stable_trial_get_a_table_but_no_figure(tmp_path: Path) -> None:
+    failed = [row("two-mass-spring", b, s, status="failed") for b in (0.0, 0.4) for s in (0, 1)]
+    md = figures.perturbation_section(failed, tmp_path / "f")
+    assert "No trial returned a stable controller: nothing to plot." in md
+    assert "| 0.4 | 0/2 |" in md
+    assert not (tmp_path / "f").exists()

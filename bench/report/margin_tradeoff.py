@@ -68,6 +68,18 @@ def lower_envelope(pts: Sequence[tuple[float, float]]) -> list[tuple[float, floa
     return env[::-1]
 
 
+def series_colours(count: int) -> list[tuple[float, float, float, float]]:
+    """``count`` distinct colours: matplotlib's tab10, then the light halves of tab20, then a hue circle."""
+    import matplotlib.pyplot as plt
+
+    tab20 = plt.get_cmap("tab20")
+    base = [tab20(i) for i in range(0, 20, 2)] + [tab20(i) for i in range(1, 20, 2)]
+    if count <= len(base):
+        return base[:count]
+    hsv = plt.get_cmap("hsv")
+    return [hsv(i / count) for i in range(count)]
+
+
 def tradeoff_figure(problem: str, rows: Sequence[dict[str, Any]], path: Path) -> Path | None:
     """Save the cost-ratio vs ``m_d`` figure of one problem to ``path`` (None if nothing to plot)."""
     pts = points(rows)
@@ -82,10 +94,10 @@ def tradeoff_figure(problem: str, rows: Sequence[dict[str, Any]], path: Path) ->
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     markers = "os^vD<>ph*"
-    palette = plt.get_cmap("tab10" if len(pts) <= 10 else "tab20")
+    colours = series_colours(len(pts))
     for i, (label, p) in enumerate(pts.items()):
         m, c = zip(*p)
-        style = dict(marker=markers[i % len(markers)], label=label, alpha=0.85, color=palette(i % palette.N))
+        style = dict(marker=markers[i % len(markers)], label=label, alpha=0.85, color=colours[i])
         if kind.get(label) == "points":
             ax.scatter(m, c, s=14, **style)
         else:

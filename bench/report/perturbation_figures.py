@@ -326,7 +326,11 @@ def perturbation_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
                 stats = level_stats(confs[conf])
                 heading = f"`{method}`" + (f", configuration `{suffix.lstrip('_').rsplit('_', 1)[0]}`" if suffix else "")
                 parts += [f"{heading}, trials against `{level}`.", ""]
-                for quantity, stem, what in (("m_d", "md", "disk margin"), ("cost", "cost", "LQG cost")):
+                plotted = any(s.m_d.size for s in stats)
+                if not plotted:
+                    parts += ["No trial returned a stable controller: nothing to plot.", ""]
+                drawn = (("m_d", "md", "disk margin"), ("cost", "cost", "LQG cost")) if plotted else ()
+                for quantity, stem, what in drawn:
                     name = f"{problem}_{method}{suffix}_{stem}_vs_{level}.png"
                     perturbation_figure(stats, quantity, ref, figures_dir / name,
                                         f"{problem}, {method}: {what} vs {level}", level)

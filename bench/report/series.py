@@ -9,16 +9,9 @@ method name.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any, Iterable
 
-
-@dataclass(frozen=True)
-class Reference:
-    """The optimal LQG controller's cost and disk margin (the red reference lines), read from rows."""
-
-    cost: float
-    m_d: float
+from bench.kernel.scoring import Reference
 
 
 def series_of(row: dict[str, Any]) -> dict[str, Any]:
@@ -41,7 +34,8 @@ def is_point(row: dict[str, Any]) -> bool:
 
 
 def reference_of(rows: Iterable[dict[str, Any]]) -> Reference | None:
-    """The problem's LQG reference as stored with its rows (the first row that has one), or None."""
+    """The problem's LQG reference (`bench.kernel.scoring.Reference`) as stored with its rows (the first
+    row that has one), or None."""
     for r in rows:
         if _finite(r, "lqg_cost") and isinstance(r.get("lqg_m_d"), (int, float)) and not math.isnan(r["lqg_m_d"]):
             return Reference(cost=float(r["lqg_cost"]), m_d=float(r["lqg_m_d"]))

@@ -37,7 +37,7 @@ class LqrObserver(ModelBasedMethod):
         poles = float(params["speed"]) * np.linalg.eigvals(A - B @ K)
         L = control.place(A.T, C.T, poles).T  # observer gain by duality
         ctrl = Controller(AK=A - B @ K - L @ C, BK=L, CK=-K, dt=problem.Ts)
-        return Synthesis(controller=ctrl, iterations=1, converged=True,
+        return Synthesis(controller=ctrl, iterations=1, solver_status="closed-form (DARE and pole placement)",
                          info={"observer_poles": [[p.real, p.imag] for p in poles]})
 
 
