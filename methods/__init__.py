@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 from bench.kernel.registry import Broken, Registry
-from bench.toolkit.method import Method
+from bench.toolkit.method import Method, Series
 
 
 def _validate(obj: Any) -> tuple[str, Method]:
@@ -25,6 +25,12 @@ def _validate(obj: Any) -> tuple[str, Method]:
     unknown = set(method.grid) - set(method.parameters)
     if unknown:
         raise TypeError(f"{method.name}: grid names unknown parameters {sorted(unknown)}")
+    declared = method.params()  # a declaration that fails its own default raises here
+    for key, values in method.grid.items():
+        for value in values:
+            declared[key].check(f"{method.name} grid value of {key}", value)
+    if not isinstance(method.series, Series):
+        raise TypeError(f"{method.name}: series must be a bench.toolkit.method.Series, got {method.series!r}")
     return method.name, method
 
 

@@ -65,3 +65,9 @@ def test_largest_margin_names_the_best_scored_controller():
     ]
     assert largest_margin(rows) == (1.7, "x[m_d=1.7]", 4.0)
     assert largest_margin(rows[2:]) is None
+
+
+def test_rows_stored_before_series_existed_form_one_series_per_method():
+    old = {"problem": "doyle", "method": "x", "status": "ok", "stable": True, "cost_ratio": 2.0, "m_d": 1.3,
+           "series": {}}
+    assert frontier.series_label(old) == "x" and frontier.points([old]) == {"x": [(1.3, 2.0)]}

@@ -253,3 +253,13 @@ def test_plan_names_the_method_for_a_bad_per_problem_value(monkeypatch):
     monkeypatch.setattr(type(rl), "defaults_for", lambda self, problem: {"n_pert": 0})
     with pytest.raises(InvalidDataError, match=r"parameter n_pert of method 'rl-search' on problem 'doyle'"):
         runner.plan(suites.get("quick").entries, problems=["doyle"], methods=["rl-search"])
+
+
+def test_a_method_whose_grid_leaves_its_declared_range_is_rejected_when_registered():
+    class BadGrid(ModelBasedMethod):
+        name = "t-bad-grid"
+        parameters = {"speed": Param(0.5, "observer speed", low=0.0, low_open=True, high=1.0)}
+        grid = {"speed": (0.5, 1.5)}
+
+    with pytest.raises(InvalidDataError, match=r"t-bad-grid grid value of speed: 1.5 is outside \(0, 1\]"):
+        methods._validate(BadGrid)
