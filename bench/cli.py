@@ -9,7 +9,7 @@ Examples
     python -m bench run --problems doyle --methods lqg,rl-search --seeds 0-4 --param b=0,0.2
     python -m bench run --suite paper-doyle --jobs 2
     python -m bench show --problems doyle
-    python -m bench report --out docs/results.md
+    python -m bench report                                # lqgbench-report/results.md + figures/
     python -m bench export --format jsonl --out results.jsonl
 
 Exit status: 0 on success (failed cells are results, not errors), 2 for a usage error
@@ -37,6 +37,8 @@ from bench.report.export import export
 from bench.report.tables import show
 
 DEFAULT_TIMEOUT_S = 1800.0
+#: Where ``report`` writes by default: a folder of the user's, never the repository's docs/.
+DEFAULT_REPORT = "lqgbench-report/results.md"
 #: Options that do not change any result, left out of the recorded ``command``.
 _NOT_RECORDED = {"--db": 1, "--jobs": 1, "--executor": 1, "--address": 1, "--quiet": 0, "--force": 0,
                  "--retry-failed": 0}
@@ -237,7 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
     shw.set_defaults(func=cmd_show)
 
     rep = sub.add_parser("report", parents=[common], help="regenerate the markdown report")
-    rep.add_argument("--out", default="docs/results.md", help="report file (default docs/results.md)")
+    rep.add_argument("--out", default=DEFAULT_REPORT, help=f"report file (default {DEFAULT_REPORT})")
     rep.add_argument("--figures", default=None, help="figures folder (default: figures/ next to --out)")
     rep.set_defaults(func=cmd_report)
 

@@ -161,3 +161,26 @@ def test_progress_bar_on_a_terminal():
     quiet = Tty()
     Progress(1, quiet, enabled=False).update({"status": "ok"})
     assert quiet.getvalue() == ""
+
+
+def test_report_writes_to_its_own_folder_by_default(db, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["report", "--db", str(db)]) == 0
+    out = tmp_path / "lqgbench-report" / "results.md"
+    assert out.read_text().startswith("# lqgbench results")
+    figures = tmp_path / "lqgbench-report" / "figures"
+    assert (figures / "tradeoff_doyle.png").is_file()
+    assert json.loads((figures / document.MANIFEST).read_text()) == ["tradeoff_doyle.png"]
+    assert not (tmp_path / "docs").exists()
+
+
+def test_a_report_removes_only_its_own_figures_it_no_longer_links(tmp_path):
+    figures = tmp_path / "figures"
+    figures.mkdir()
+    for name in ("old.png", "kept.png", "users-own.png"):
+        (figures / name).write_bytes(b"png")
+    (figures / document.MANIFEST).write_text(json.dumps(["old.png", "kept.png"]))
+    removed = document.prune_figures(figures, {"kept.png", "new.png"})
+    assert removed == ["old.png"]
+    assert sorted(p.name for p in figures.glob("*.png")) == ["kept.png", "users-own.png"]
+    assert json.loads((figures / document.MANIFEST).read_text()) == ["kept.png", "new.png"]

@@ -12,10 +12,16 @@ built-in ones; `render` and `write_report` take another tuple to add or replace 
     write_report(rows, "out/results.md", sections=SECTIONS + (my_section,))
 
 A section that raises is reported inside the document and on stderr instead of aborting the report.
+
+Figures. `write_report` records the figures the report links in a manifest (`MANIFEST`) in the
+figures folder; the next report removes the figures of that list it no longer links, so a folder
+never keeps stale figures of an earlier report. Files it did not write are never touched.
 """
 
 from __future__ import annotations
 
+import json
+import re
 import sys
 import traceback
 from collections import Counter
@@ -28,6 +34,9 @@ from bench.report.perturbation_figures import perturbation_section
 from bench.report.tables import results_section
 
 Section = Callable[[list[dict[str, Any]], Path], str]
+
+#: File in the figures folder listing the figures the last report linked (JSON list of names).
+MANIFEST = ".lqgbench-figures.json"
 
 #: The report's sections after the header, in order.
 SECTIONS: tuple[Section, ...] = (results_section, perturbation_section, tradeoff_section)
@@ -91,4 +100,40 @@ def write_report(rows: list[dict[str, Any]], out: str | Path, figures_dir: str |
     out.parent.mkdir(parents=True, exist_ok=True)
     text = render(rows, figures, sections)
     out.write_text(text, encoding="utf-8")
+    prune_figures(figures, linked_figures(text, out.parent, figures))
     return out
+
+
+def linked_figures(text: str, base: Path, figures_dir: Path) -> set[str]:
+    """Names of the files in ``figures_dir`` that the markdown ``text`` (saved in ``base``) links."""
+    names = set()
+    for target in re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", text):
+        path = (base / target).resolve()
+        if path.parent == figures_dir.resolve():
+            names.add(path.name)
+    return names
+
+
+def prune_figures(figures_dir: Path, linked: set[str]) -> list[str]:
+    """Remove the figures an earlier report listed in `MANIFEST` that are no longer ``linked``; record ``linked``.
+
+    Returns
+    -------
+    list of str
+        The names removed.
+    """
+    manifest = figures_dir / MANIFEST
+    try:
+        earlier = set(json.loads(manifest.read_text(encoding="utf-8")))
+    except (OSError, ValueError, TypeError):
+        earlier = set()
+    removed = []
+    for name in sorted(earlier - linked):
+        path = figures_dir / Path(name).name
+        if path.is_file():
+            path.unlink()
+            removed.append(path.name)
+    if linked or manifest.exists():
+        figures_dir.mkdir(parents=True, exist_ok=True)
+        manifest.write_text(json.dumps(sorted(linked), indent=0) + "\n", encoding="utf-8")
+    return removed

@@ -122,7 +122,7 @@ def tradeoff_figure(problem: str, rows: Sequence[dict[str, Any]], path: Path) ->
 
 
 def tradeoff_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
-    """Report section: per problem, the frontier figure and the matched-margin table."""
+    """Report section: per problem, the trade-off figure and the matched-margin table."""
     if not rows:
         return ""
     parts = ["## Cost versus disk margin", "",
