@@ -1,4 +1,4 @@
-"""The command line: ``python -m bench {run,list,show,report,export} [--db PATH] ...``.
+"""The command line: ``python -m bench {run,list,show,report,export,score} [--db PATH] ...``.
 
 Examples
 --------
@@ -11,6 +11,8 @@ Examples
     python -m bench show --problems doyle
     python -m bench report                                # lqgbench-report/results.md + figures/
     python -m bench export --format jsonl --out results.jsonl
+    python -m bench score --problem doyle --name my-agent controller.json     # your own controller
+    python -m bench score --problem doyle --name my-agent --policy agent.py:policy
 
 Exit status: 0 on success (failed cells are results, not errors), 2 for a usage error
 (unknown name, bad value: the message names the option), 130 when interrupted (finished cells
@@ -20,14 +22,16 @@ are kept; rerunning the same command resumes).
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
+from collections import Counter
 from pathlib import Path
 from typing import Sequence
 
 import methods
 import problems
-from bench.harness import runner, suites
+from bench.harness import runner, submit, suites
 from bench.harness.executors import EXECUTORS, make_executor
 from bench.harness.progress import Progress
 from bench.harness.store import DEFAULT_PATH, Store
@@ -35,6 +39,7 @@ from bench.kernel.errors import InvalidDataError, LqgBenchError
 from bench.report.document import write_report
 from bench.report.export import export
 from bench.report.tables import show
+from bench.toolkit.scales import LIMIT, SPACE_MODES
 
 DEFAULT_TIMEOUT_S = 1800.0
 #: Where ``report`` writes by default: a folder of the user's, never the repository's docs/.
@@ -177,6 +182,46 @@ def cmd_export(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return 0
 
 
+def _score_params(texts: Sequence[str] | None) -> dict[str, object]:
+    """``--param k=v`` of ``score``: one value each, read as JSON where it parses (``0.2``, ``true``), else text."""
+    out: dict[str, object] = {}
+    for text in texts or ():
+        key, sep, value = text.partition("=")
+        key = key.strip()
+        if not sep or not key or not value.strip():
+            raise InvalidDataError("--param", f"expected NAME=VALUE, got {text!r}")
+        if key in out:
+            raise InvalidDataError(f"--param {key}", "given twice")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value.strip()
+    return out
+
+
+def cmd_score(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    if bool(args.files) == bool(args.policy):
+        raise InvalidDataError("score", "give controller FILEs or --policy MODULE:CALLABLE (one of the two)")
+    params = _score_params(args.param)
+    split = runner.parse_names(args.split_by) or ()
+    command = recorded_command(argv)
+    if args.policy:
+        simulation = {"episodes": args.episodes, "steps": args.steps, "burn_in": args.burn_in,
+                      "max_gain": args.max_gain, "max_delay": args.max_delay}
+        rows = [submit.submit(args.problem, policy=args.policy, name=args.name, db=args.db, params=params,
+                              seed=args.seed, spaces=args.spaces, limit=args.limit, simulation=simulation,
+                              split_by=split, command=command)]
+    else:
+        rows = submit.score_files(args.problem, args.files, name=args.name, db=args.db, params=params,
+                                  seed=args.seed, split_by=split, command=command)
+    counts = ", ".join(f"{n} {st}" for st, n in sorted(Counter(r["status"] for r in rows).items()))
+    print(f"stored {len(rows)} rows for {args.name!r} on {rows[0]['problem']!r} ({counts}) in {args.db}",
+          file=sys.stderr)
+    with _store(args) as store:
+        print(show(store.rows(problem=rows[0]["problem"], method=args.name)))
+    return 0
+
+
 def _require_db(args: argparse.Namespace) -> None:
     if not Path(args.db).is_file():
         raise InvalidDataError("--db", f"no results file {args.db!r} (run `python -m bench run --db {args.db}` first)")
@@ -190,6 +235,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
     return value
 
 
@@ -247,6 +302,37 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--format", choices=("csv", "jsonl"), default="jsonl", help="default jsonl")
     exp.add_argument("--out", default=None, help="file (default stdout)")
     exp.set_defaults(func=cmd_export)
+
+    sc = sub.add_parser("score", parents=[common], help="score and store your own controllers (files) or policy",
+                        description="Score controllers from files (exactly, .json/.jsonl/.npz/.mat with AK, BK, CK, "
+                                    "DK, dt) or a policy (by simulation, --policy) on a problem and store each as a "
+                                    "row labelled --name, listed by show, report and export like a method's rows.")
+    sc.add_argument("files", nargs="*", metavar="FILE", help="controller files; the k-th controller gets seed SEED+k")
+    sc.add_argument("--problem", required=True, help="problem name (see `list`)")
+    sc.add_argument("--name", required=True, metavar="LABEL", help="label of the rows (their method column)")
+    sc.add_argument("--param", action="append", metavar="NAME=VALUE",
+                    help="recorded as a parameter of the rows (repeatable)")
+    sc.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the (first) row (default 0)")
+    sc.add_argument("--split-by", metavar="A,B", help="parameters whose values make separate series")
+    sc.add_argument("--policy", metavar="MODULE:CALLABLE",
+                    help="a policy obs -> action (or path/to/file.py:CALLABLE), scored by simulation")
+    sc.add_argument("--spaces", choices=SPACE_MODES[::-1], default="raw",
+                    help="units of the policy's observations and actions: raw (plant y and u; default) or the "
+                         "Gymnasium environments' bounded or normalised spaces")
+    sc.add_argument("--limit", type=float, default=LIMIT,
+                    help=f"bound of those spaces in LQG standard deviations (default {LIMIT:g})")
+    defaults = submit.SIMULATION_DEFAULTS
+    sc.add_argument("--episodes", type=_positive_int, default=None,
+                    help=f"simulated episodes per experiment (default {defaults['episodes']})")
+    sc.add_argument("--steps", type=_positive_int, default=None,
+                    help=f"averaged steps per episode, a multiple of 4 (default {defaults['steps']})")
+    sc.add_argument("--burn-in", type=_non_negative_int, default=None,
+                    help=f"steps simulated before averaging (default {defaults['burn_in']})")
+    sc.add_argument("--max-gain", type=float, default=None,
+                    help=f"cap of the gain-margin search (default {defaults['max_gain']:g})")
+    sc.add_argument("--max-delay", type=_non_negative_int, default=None,
+                    help=f"cap of the delay-margin search in samples (default {defaults['max_delay']})")
+    sc.set_defaults(func=cmd_score)
     return parser
 
 

@@ -367,7 +367,7 @@ def run_cell(cell: Cell) -> dict[str, Any]:
                    score_time=time.perf_counter() - t1, **collect())
         return row
     row["score_time"] = time.perf_counter() - t1
-    row.update(to_jsonable(scores.to_dict()))
+    row.update(to_jsonable(scores.to_dict()), estimated=False)
     if scores.stable:
         row.update(status="ok", error=None)
     else:

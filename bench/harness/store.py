@@ -10,15 +10,23 @@ Row format
 
 - identity: ``cell_id``, ``problem``, ``method``, ``method_id``, ``params`` (dict), ``seed``,
   ``status`` (``"ok"``, ``"failed"``, ``"timeout"``, ``"skipped"``), ``error`` (str or None);
-- what the method declares: ``access`` (``"model-based"``, ``"model-free"``) and ``series`` (dict:
-  ``label``, ``style`` ``"pareto"``/``"points"``, ``split`` values, ``reference``; see
-  `bench.toolkit.method.Series`), so that the report groups rows without knowing any method;
+- what the method declares: ``access`` (``"model-based"``, ``"model-free"``, or ``"external"`` for a
+  controller or policy scored by `bench.harness.submit`) and ``series`` (dict: ``label``, ``style``
+  ``"pareto"``/``"points"``, ``split`` values, ``reference``; see `bench.toolkit.method.Series`), so
+  that the report groups rows without knowing any method;
 - the problem's reference: ``lqg_cost`` (``J_lqg``) and ``lqg_m_d`` (the optimal LQG controller's
   disk margin), stored with every row whose problem loaded;
 - every field of `bench.kernel.scoring.Scores` under its own name (``stable``, ``cost``, ``cost_ratio``,
   ``alpha``, ``m_d``, ``disk_gain_low``, ..., ``alpha_loop`` as a list, ``extra`` as a dict);
   ``inf`` round-trips, NaN is stored as NULL and read back as ``nan``; rows that were never
   scored have ``stable=None``, ``alpha_loop=[]`` and ``nan`` in every float score;
+- how the scores were obtained: ``estimated`` (False: exact, by `bench.score`; True: by simulation,
+  `bench.toolkit.estimated_margins`; None for rows written before the column existed or never
+  scored); for estimated rows ``cost_ci_low`` / ``cost_ci_high`` (95% interval of the simulated
+  cost), ``delay_margin_steps`` / ``delay_margin_s`` and ``bounds`` (dict: column name to ``">="``
+  or ``"<="`` for every stored number that is a bound because a margin search stopped at its cap);
+  the disk-margin columns of an estimated row are ``nan`` (not estimated), and so is every margin
+  of an unstable external row (never ``m_d = 1``);
 - ``controller``: ``Controller.to_dict()`` (``AK``, ``BK``, ``CK``, ``DK``, ``dt``, ``order``) or None;
 - synthesis facts: ``synthesis_time`` (s), ``iterations``, ``evaluations``, ``converged``,
   ``solver_status`` (what the solver or search reported, or why it did not run), ``info`` (dict),
@@ -60,13 +68,15 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("cell_id", "text"), ("problem", "text"), ("method", "text"), ("method_id", "text"), ("params", "json"),
     ("seed", "int"), ("status", "text"), ("error", "text"), ("access", "text"), ("series", "json"),
     *_score_columns(), ("lqg_cost", "real"), ("lqg_m_d", "real"),
+    ("estimated", "bool"), ("cost_ci_low", "real"), ("cost_ci_high", "real"), ("delay_margin_steps", "int"),
+    ("delay_margin_s", "real"), ("bounds", "json"),
     ("controller", "json"), ("synthesis_time", "real"), ("iterations", "int"), ("evaluations", "int"),
     ("converged", "bool"), ("solver_status", "text"), ("info", "json"), ("score_time", "real"),
     *((name, "text") for name in PROVENANCE_FIELDS), ("command", "text"),
 )
 _KIND = dict(COLUMNS)
 _SQL_TYPE = {"text": "TEXT", "int": "INTEGER", "real": "REAL", "bool": "INTEGER", "json": "TEXT"}
-_JSON_EMPTY: dict[str, Any] = {"alpha_loop": [], "extra": {}, "info": {}, "params": {}, "series": {}}
+_JSON_EMPTY: dict[str, Any] = {"alpha_loop": [], "extra": {}, "info": {}, "params": {}, "series": {}, "bounds": {}}
 
 
 def to_jsonable(value: Any) -> Any:
@@ -164,6 +174,10 @@ class Store:
     # ------------------------------------------------------------------ writing
     def write(self, row: Mapping[str, Any]) -> None:
         """Insert (or replace) one finished cell, in one transaction. Unknown keys are an error."""
+        self.write_many([row])
+
+    @staticmethod
+    def _check(row: Mapping[str, Any]) -> None:
         unknown = set(row) - set(_KIND)
         if unknown:
             raise InvalidDataError("row", f"unknown columns {sorted(unknown)}")
@@ -172,13 +186,24 @@ class Store:
                 raise InvalidDataError(f"row.{key}", "is required")
         if row["status"] not in STATUSES:
             raise InvalidDataError("row.status", f"must be one of {STATUSES}, got {row['status']!r}")
-        names = list(row)
-        values = [_encode(n, row[n]) for n in names]
-        sql = (f"INSERT OR REPLACE INTO {TABLE} ({', '.join(names)}) "
-               f"VALUES ({', '.join('?' for _ in names)})")
+
+    def write_many(self, rows: Iterable[Mapping[str, Any]]) -> int:
+        """Insert (or replace) several rows in ONE transaction: all of them are stored, or none.
+
+        Returns the number of rows written. Each row is checked as by `write` before any is written.
+        """
+        rows = list(rows)
+        statements = []
+        for row in rows:
+            self._check(row)
+            names = list(row)
+            statements.append((f"INSERT OR REPLACE INTO {TABLE} ({', '.join(names)}) "
+                               f"VALUES ({', '.join('?' for _ in names)})", [_encode(n, row[n]) for n in names]))
         with self._conn:  # BEGIN ... COMMIT (rolled back if anything raises)
             self._conn.execute("BEGIN IMMEDIATE")
-            self._conn.execute(sql, values)
+            for sql, values in statements:
+                self._conn.execute(sql, values)
+        return len(rows)
 
     # ------------------------------------------------------------------ reading
     def cell_ids(self, statuses: Iterable[str] | None = None) -> set[str]:

@@ -4,6 +4,12 @@ One table per problem; one line per method id (method name plus its non-default 
 problem's reference series (LQG) first. Where a configuration has several seeds, each number is
 ``mean ± std`` over the seeds whose status is ``ok`` (std with ``ddof=1``), ``n`` counts the rows
 and ``failed`` the failed or timed-out ones (skipped rows are counted in ``n`` and listed as skipped).
+
+Rows scored by simulation (stored ``estimated``) show every number with ``≈``, a single row's
+cost and cost ratio with their 95% interval in brackets, and a stored bound (``bounds``: a margin
+search that stopped at its cap) as ``≥ value`` or ``≤ value``; a mean over rows of which some are
+lower (upper) bounds is a lower (upper) bound too. Where any row of a problem has a delay margin, its
+table gains a ``delay margin (samples)`` column. `ESTIMATE_NOTE` says this under the tables.
 """
 
 from __future__ import annotations
@@ -21,6 +27,13 @@ from bench.report.series import series_of
 
 HEADERS = ("method", "n", "failed", "cost", "cost ratio", "alpha", "m_d", "disk gain range",
            "disk PM (deg)", "gain margins", "PM (deg)", "stable", "synthesis (s)")
+#: The extra column of a problem with estimated delay margins.
+DELAY_HEADER = "delay margin (samples)"
+#: What the marks of estimated numbers mean (printed under tables that have any).
+ESTIMATE_NOTE = ("≈: estimated by simulation (for one row, the 95% interval of the cost in brackets); "
+                 "≥ / ≤: a bound, where a margin search stopped at its cap; — : not estimated or no margin "
+                 "(an unstable loop has none).")
+_MARK = {">=": "≥ ", "<=": "≤ "}
 
 
 # --------------------------------------------------------------------------- numbers
@@ -70,11 +83,48 @@ def _group_sort_key(group: Sequence[dict[str, Any]]) -> tuple[Any, ...]:
             tuple((k, _sortable(v)) for k, v in sorted(params.items())), first.get("method_id") or "")
 
 
+def _bound(rows: Sequence[dict[str, Any]], key: str) -> str:
+    """``"≥ "`` / ``"≤ "`` if some of ``rows`` store ``key`` as a lower / upper bound, else ``""``."""
+    kinds = {(r.get("bounds") or {}).get(key) for r in rows} - {None}
+    return _MARK[kinds.pop()] if len(kinds) == 1 else ""
+
+
+def _marked(rows: Sequence[dict[str, Any]], key: str, digits: int = 6) -> str:
+    """`mean_std` with the bound mark, or ``≈`` for estimated rows."""
+    text = mean_std(rows, key, digits)
+    if text == "—":
+        return text
+    bound = _bound(rows, key)
+    return bound + text if bound else ("≈" + text if any(r.get("estimated") for r in rows) else text)
+
+
+def _interval(rows: Sequence[dict[str, Any]], key: str, scale: float = 1.0) -> str:
+    """`_marked`, plus the 95% interval ``[lo, hi]`` of the cost (divided by ``scale``) for one estimated row."""
+    text = _marked(rows, key)
+    if len(rows) == 1 and rows[0].get("estimated"):
+        lo, hi = rows[0].get("cost_ci_low"), rows[0].get("cost_ci_high")
+        if isinstance(lo, (int, float)) and isinstance(hi, (int, float)) and math.isfinite(lo) and math.isfinite(hi) \
+                and math.isfinite(scale) and scale > 0:
+            text += f" [{fmt(lo / scale, 4)}, {fmt(hi / scale, 4)}]"
+    return text
+
+
+def _has_delay(rows: Sequence[dict[str, Any]]) -> bool:
+    return any(isinstance(r.get("delay_margin_steps"), (int, float)) and not isinstance(r.get("delay_margin_steps"), bool)
+               for r in rows)
+
+
+def headers(rows: Sequence[dict[str, Any]]) -> tuple[str, ...]:
+    """The columns of ``rows``' table: `HEADERS`, plus `DELAY_HEADER` where any row has a delay margin."""
+    return HEADERS + ((DELAY_HEADER,) if _has_delay(rows) else ())
+
+
 def problem_table(rows: Sequence[dict[str, Any]]) -> list[list[str]]:
-    """The body of one problem's table: one list of cells per method id (see `HEADERS`)."""
+    """The body of one problem's table: one list of cells per method id (see `headers`)."""
     groups: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault(r.get("method_id") or r["method"], []).append(r)
+    delay = _has_delay(rows)
     body = []
     for mid in sorted(groups, key=lambda m: _group_sort_key(groups[m])):
         group = groups[mid]
@@ -86,16 +136,34 @@ def problem_table(rows: Sequence[dict[str, Any]]) -> list[list[str]]:
             failed_txt += f", {counts['skipped']} skipped"
         scored = [r for r in group if r.get("stable") is not None]
         stable = f"{sum(1 for r in scored if r['stable'])}/{len(scored)}" if scored else "—"
+        estimated = any(r.get("estimated") for r in ok)
         if ok:
             gain_range = f"[{fmt(_mean(ok, 'disk_gain_low'), 5)}, {fmt(_mean(ok, 'disk_gain_high'), 5)}]"
-            margins = f"[{fmt(_mean(ok, 'gain_margin_low'), 5)}, {fmt(_mean(ok, 'gain_margin_high'), 5)}]"
+            lo, hi = _mean(ok, "gain_margin_low"), _mean(ok, "gain_margin_high")
+            approx = "≈" if estimated else ""
+            lo_txt = fmt(lo, 5) if math.isnan(lo) else (_bound(ok, "gain_margin_low") or approx) + fmt(lo, 5)
+            hi_txt = fmt(hi, 5) if math.isnan(hi) else (_bound(ok, "gain_margin_high") or approx) + fmt(hi, 5)
+            margins = f"[{lo_txt}, {hi_txt}]"
+            if gain_range == "[—, —]":
+                gain_range = "—"
+            if margins == "[—, —]":
+                margins = "—"
         else:
             gain_range = margins = "—"
-        body.append([mid, str(len(group)), failed_txt, mean_std(ok, "cost"), mean_std(ok, "cost_ratio"),
-                     mean_std(ok, "alpha", 4), mean_std(ok, "m_d"), gain_range,
-                     mean_std(ok, "disk_phase_margin_deg", 4), margins, mean_std(ok, "phase_margin_deg", 4),
-                     stable, mean_std(group, "synthesis_time", 3)])
+        lqg = _mean(group, "lqg_cost")
+        line = [mid, str(len(group)), failed_txt, _interval(ok, "cost"), _interval(ok, "cost_ratio", lqg),
+                mean_std(ok, "alpha", 4), mean_std(ok, "m_d"), gain_range,
+                mean_std(ok, "disk_phase_margin_deg", 4), margins, mean_std(ok, "phase_margin_deg", 4),
+                stable, mean_std(group, "synthesis_time", 3)]
+        if delay:
+            line.append(_marked(ok, "delay_margin_steps", 4))
+        body.append(line)
     return body
+
+
+def estimated_note(rows: Iterable[dict[str, Any]]) -> str:
+    """`ESTIMATE_NOTE` if any of ``rows`` was scored by simulation, else ``""``."""
+    return ESTIMATE_NOTE if any(r.get("estimated") for r in rows) else ""
 
 
 def by_problem(rows: Iterable[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
@@ -146,8 +214,9 @@ def show(rows: Sequence[dict[str, Any]]) -> str:
     for problem, prows in by_problem(rows).items():
         title = _problem_title(problem)
         parts.append(f"== {problem}" + (f": {title}" if title else "") + f" ({len(prows)} rows)")
-        parts.append(text_table(HEADERS, problem_table(prows)))
-    return "\n\n".join(parts)
+        parts.append(text_table(headers(prows), problem_table(prows)))
+    note = estimated_note(rows)
+    return "\n\n".join(parts + ([note] if note else []))
 
 
 def results_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
@@ -167,7 +236,10 @@ def results_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
         if cmds:
             parts.append("Reproduce: " + "; ".join(f"`{c}`" if not c.startswith("...") else c for c in cmds))
             parts.append("")
-        parts.append(markdown_table(HEADERS, problem_table(prows)))
+        parts.append(markdown_table(headers(prows), problem_table(prows)))
+        note = estimated_note(prows)
+        if note:
+            parts += ["", note]
         errors = [r for r in prows if r["status"] in ("failed", "timeout") and r.get("error")]
         if errors:
             parts += ["", "Failures (first line of each distinct error):", ""]

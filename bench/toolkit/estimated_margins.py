@@ -14,14 +14,26 @@ estimates with a finite horizon and a finite grid, not certificates: a slowly di
 look stable, and margins are resolved only to ``tol``. Every result says so (``estimated=True``,
 `EstimatedMargins.describe`). For a linear policy use `bench.score` instead (exact).
 
+The searches are capped: a loop still stable at input gain ``max_gain`` has a gain margin of *at
+least* ``max_gain``, one still stable at gain ``tol`` a lower gain margin of *at most* ``tol``, and
+one still stable with ``max_delay`` samples of delay a delay margin of at least that. Such values
+are bounds, not estimates of the margin, and `EstimatedMargins.bounds` names them (``">="`` or
+``"<="``), so that every display can mark them.
+
 A policy is any object with ``initial_state(episodes) -> state`` and
-``act(y, state) -> (u, state)`` acting on a batch ``y`` of shape (episodes, p).
+``act(y, state) -> (u, state)`` acting on a batch ``y`` of shape (episodes, p) (`BatchPolicy`).
+`as_batch_policy` also accepts a plain callable ``obs -> action`` (one observation of shape (p,)
+in, one action of shape (m,) out), possibly with internal state: each episode runs its own deep
+copy of it, on which ``reset()`` is called first where it has one. `SpacePolicy` puts the
+observation and action spaces of `bench.toolkit.scales.Spaces` (those of the Gymnasium
+environments) in front of a policy trained on them.
 """
 
 from __future__ import annotations
 
+import copy
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -29,6 +41,7 @@ from scipy import stats
 
 from bench.kernel.errors import InvalidDataError
 from bench.toolkit.rollout import LinearPlant
+from bench.toolkit.scales import Spaces
 
 
 class BatchPolicy(Protocol):
@@ -41,7 +54,26 @@ class BatchPolicy(Protocol):
 
 @dataclass(frozen=True)
 class EstimatedMargins:
-    """Simulation estimates (never exact; see the module docstring)."""
+    """Simulation estimates (never exact; see the module docstring).
+
+    Attributes
+    ----------
+    cost, cost_halfwidth : float
+        Monte Carlo average cost and its 95% Student-t half-width (``inf`` and ``nan`` when unstable).
+    gain_margin_low, gain_margin_high : float
+        Estimated gain margins at the plant input (``nan`` when unstable); a bound where a search
+        stopped at its cap (`bounds`).
+    delay_margin_steps, delay_margin_s : int, float
+        Largest input delay (samples, seconds) found to keep the loop from diverging (-1 and ``nan``
+        when unstable).
+    stable : bool
+        False when the nominal loop diverges in simulation (then no margin is estimated).
+    capped : tuple of str
+        Fields that are bounds: ``"gain_margin_low"`` (at most), ``"gain_margin_high"`` and
+        ``"delay_margin"`` (at least).
+    estimated : bool
+        Always True: these numbers come from simulation.
+    """
 
     cost: float
     cost_halfwidth: float
@@ -50,12 +82,34 @@ class EstimatedMargins:
     delay_margin_steps: int
     delay_margin_s: float
     estimated: bool = True
+    stable: bool = True
+    capped: tuple[str, ...] = field(default=())
+
+    def bounds(self) -> dict[str, str]:
+        """``{column: ">=" or "<="}`` for the values that are bounds (search caps), by stored column name."""
+        out = {}
+        if "gain_margin_low" in self.capped:
+            out["gain_margin_low"] = "<="
+        if "gain_margin_high" in self.capped:
+            out["gain_margin_high"] = ">="
+        if "delay_margin" in self.capped:
+            out["delay_margin_steps"] = ">="
+            out["delay_margin_s"] = ">="
+        return out
 
     def describe(self) -> str:
-        """One line, marked as estimated."""
+        """One line, marked as estimated, with bounds marked ``>=`` / ``<=``."""
+        if not self.stable:
+            return "ESTIMATED by simulation: the closed loop diverges without any perturbation (unstable; no margins)"
+        b = self.bounds()
+
+        def mark(key: str) -> str:
+            return {">=": ">= ", "<=": "<= "}.get(b.get(key, ""), "")
+
         return (f"ESTIMATED by simulation: cost {self.cost:.6g} +- {self.cost_halfwidth:.2g} (95%), gain margins "
-                f"[{self.gain_margin_low:.3f}, {self.gain_margin_high:.3f}], delay margin "
-                f"{self.delay_margin_steps} samples ({self.delay_margin_s:.3g} s)")
+                f"[{mark('gain_margin_low')}{self.gain_margin_low:.3f}, {mark('gain_margin_high')}"
+                f"{self.gain_margin_high:.3f}], delay margin {mark('delay_margin_steps')}{self.delay_margin_steps} "
+                f"samples ({self.delay_margin_s:.3g} s)")
 
 
 def simulate_policy(plant: LinearPlant, policy: BatchPolicy, *, episodes: int, steps: int, burn_in: int,
@@ -89,13 +143,23 @@ def simulate_policy(plant: LinearPlant, policy: BatchPolicy, *, episodes: int, s
 
 def estimate_margins(problem: "Problem", policy: BatchPolicy, *, episodes: int = 32, steps: int = 4000,  # noqa: F821
                      burn_in: int = 1000, seed: int = 0, tol: float = 0.01, max_gain: float = 10.0,
-                     max_delay: int = 50, growth: float = 2.0) -> EstimatedMargins:
+                     max_delay: int = 50, growth: float = 2.0, on_divergence: str = "raise") -> EstimatedMargins:
     """Estimate cost, gain margins and delay margin of ``policy`` on ``problem`` (module docstring).
 
     The same noise (``seed``) is used at every perturbation level (common random numbers), so the
     bisections are monotone in the noise. ``max_gain`` and ``max_delay`` cap the searches (a
-    margin at the cap means "at least this").
+    margin at the cap means "at least this"; `EstimatedMargins.bounds`).
+
+    Parameters
+    ----------
+    on_divergence : {"raise", "return"}
+        What to do when the nominal loop diverges: raise `InvalidDataError` (field ``policy``), or
+        return an `EstimatedMargins` with ``stable=False``, infinite cost and no margins.
     """
+    if on_divergence not in ("raise", "return"):
+        raise InvalidDataError("on_divergence", f"must be 'raise' or 'return', got {on_divergence!r}")
+    if episodes < 2:
+        raise InvalidDataError("episodes", f"must be at least 2 (for a confidence interval), got {episodes}")
     plant = LinearPlant.from_problem(problem)
 
     def run(gain: float = 1.0, delay: int = 0) -> np.ndarray:
@@ -107,7 +171,11 @@ def estimate_margins(problem: "Problem", policy: BatchPolicy, *, episodes: int =
 
     nominal = run()
     if diverges(nominal):
-        raise InvalidDataError("policy", "the closed loop diverges in simulation without any perturbation")
+        if on_divergence == "raise":
+            raise InvalidDataError("policy", "the closed loop diverges in simulation without any perturbation")
+        return EstimatedMargins(cost=math.inf, cost_halfwidth=math.nan, gain_margin_low=math.nan,
+                                gain_margin_high=math.nan, delay_margin_steps=-1, delay_margin_s=math.nan,
+                                stable=False)
     per_episode = nominal.mean(axis=1)
     hw = float(stats.t.ppf(0.975, episodes - 1) * per_episode.std(ddof=1) / math.sqrt(episodes))
 
@@ -117,13 +185,25 @@ def estimate_margins(problem: "Problem", policy: BatchPolicy, *, episodes: int =
             good, bad = (good, mid) if diverges(run(gain=mid)) else (mid, bad)
         return good
 
-    high = max_gain if not diverges(run(gain=max_gain)) else bisect(1.0, max_gain)
-    low = 0.0 if not diverges(run(gain=tol)) else bisect(1.0, tol)
+    capped = []
+    if not diverges(run(gain=max_gain)):
+        high = max_gain
+        capped.append("gain_margin_high")
+    else:
+        high = bisect(1.0, max_gain)
+    if not diverges(run(gain=tol)):
+        low = tol
+        capped.append("gain_margin_low")
+    else:
+        low = bisect(1.0, tol)
     d = 0
     while d < max_delay and not diverges(run(delay=d + 1)):
         d += 1
+    if d == max_delay:
+        capped.append("delay_margin")
     return EstimatedMargins(cost=float(per_episode.mean()), cost_halfwidth=hw, gain_margin_low=low,
-                            gain_margin_high=high, delay_margin_steps=d, delay_margin_s=d * problem.Ts)
+                            gain_margin_high=high, delay_margin_steps=d, delay_margin_s=d * problem.Ts,
+                            capped=tuple(capped))
 
 
 class LinearBatchPolicy:
@@ -138,3 +218,71 @@ class LinearBatchPolicy:
     def act(self, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         K = self.K
         return z @ K.CK.T + y @ K.DK.T, z @ K.AK.T + y @ K.BK.T
+
+
+class CallablePolicy:
+    """A plain ``obs -> action`` callable as a `BatchPolicy`: each episode runs its own deep copy.
+
+    Parameters
+    ----------
+    fn : callable
+        Called with one observation (shape (p,)) and returning one action (m values). An object
+        with internal state is copied once per episode (``copy.deepcopy``) and its ``reset()``, if
+        it has one, called before the episode's first step.
+    n_inputs : int
+        Number of values each action must have.
+    """
+
+    def __init__(self, fn: Any, n_inputs: int) -> None:
+        if isinstance(fn, type) or not callable(fn):
+            raise InvalidDataError("policy", f"expected a callable obs -> action (a function or an instance), "
+                                             f"got {fn!r}")
+        self.fn = fn
+        self.n_inputs = int(n_inputs)
+
+    def initial_state(self, episodes: int) -> list[Any]:
+        try:
+            copies = [copy.deepcopy(self.fn) for _ in range(episodes)]
+        except Exception as exc:  # noqa: BLE001 - any object may refuse to be copied
+            raise InvalidDataError("policy", f"cannot copy the policy once per episode ({type(exc).__name__}: "
+                                             f"{exc}); give it initial_state/act instead") from None
+        for c in copies:
+            reset = getattr(c, "reset", None)
+            if callable(reset):
+                reset()
+        return copies
+
+    def act(self, y: np.ndarray, copies: list[Any]) -> tuple[np.ndarray, list[Any]]:
+        u = np.empty((len(copies), self.n_inputs))
+        for i, fn in enumerate(copies):
+            a = np.asarray(fn(np.array(y[i])), dtype=float).reshape(-1)
+            if a.size != self.n_inputs:
+                raise InvalidDataError("policy", f"returned {a.size} values for {self.n_inputs} plant inputs")
+            u[i] = a
+        return u, copies
+
+
+def as_batch_policy(obj: Any, n_inputs: int) -> BatchPolicy:
+    """``obj`` itself if it has ``initial_state`` and ``act``, else a `CallablePolicy` around it."""
+    if callable(getattr(obj, "initial_state", None)) and callable(getattr(obj, "act", None)):
+        return obj
+    return CallablePolicy(obj, n_inputs)
+
+
+class SpacePolicy:
+    """A policy trained on `bench.toolkit.scales.Spaces` (the Gymnasium spaces), acting on the plant.
+
+    The policy receives ``spaces.observe(y)`` and its action is applied as ``spaces.command(a)``,
+    exactly as `bench.gym_env.LqgEnv` does.
+    """
+
+    def __init__(self, policy: BatchPolicy, spaces: Spaces) -> None:
+        self.policy = policy
+        self.spaces = spaces
+
+    def initial_state(self, episodes: int) -> Any:
+        return self.policy.initial_state(episodes)
+
+    def act(self, y: np.ndarray, state: Any) -> tuple[np.ndarray, Any]:
+        a, state = self.policy.act(self.spaces.observe(y), state)
+        return self.spaces.command(np.asarray(a, dtype=float)), state
