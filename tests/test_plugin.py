@@ -1,5 +1,5 @@
-"""The example plugin (examples/plugin) installed into a temp dir: listed, run, reported; a broken
-plugin is listed as broken and does not break ``list``."""
+"""The example plugin (examples/plugin) installed into a temp dir: listed, run, reported (its model-based
+and its model-free method); a broken plugin is listed as broken and does not break ``list``."""
 
 from __future__ import annotations
 
@@ -77,6 +77,37 @@ def test_example_plugin_lists_runs_and_reports(site, tmp_path):
     text = out.read_text()
     assert "### first-order — First-order unstable plant (example plugin)" in text
     assert "| lqr-observer[speed=0.25] |" in text and "| lqr-observer |" in text
+
+
+def test_example_model_free_method_runs_from_the_environment_only(site, tmp_path):
+    """`random-search` sees only the Environment (the harness hands a model-free method nothing else):
+    with the exact cost oracle it recovers the optimal LQG cost of the first-order plant, whose optimal
+    controller has the searched order 1; with the rollout oracle it still returns a scored controller."""
+    db = str(tmp_path / "db.sqlite")
+    listing, run, rollout = _bench_many(
+        site, ["list"],
+        ["run", "--db", db, "--problems", "first-order", "--methods", "random-search", "--seeds", "0-1",
+         "--jobs", "1", "--quiet"],
+        ["run", "--db", db, "--problems", "first-order", "--methods", "random-search", "--seeds", "0",
+         "--param", "oracle=rollout", "--param", "draws=50", "--param", "steps=20", "--jobs", "1", "--quiet"],
+        cwd=tmp_path)
+    assert listing[0] == 0 and "random-search" in listing[1] and "model-free" in listing[1]
+    assert "oracle='cost'  cost|rollout" in listing[1]
+    assert run[0] == 0, run[2]
+    assert rollout[0] == 0, rollout[2]
+    with Store(db) as store:
+        rows = store.rows(method="random-search")
+    assert len(rows) == 3 and all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
+    assert {r["access"] for r in rows} == {"model-free"}
+    exact = [r for r in rows if r["params"]["oracle"] == "cost"]
+    assert len(exact) == 2
+    for r in rows:
+        assert r["cost_ratio"] >= 1 - 1e-9  # no stabilising controller beats the optimal LQG cost
+        assert r["evaluations"] > 0 and r["solver_status"].startswith("budget: ")
+    # measured: 1 + 4.5e-11 (seed 0); a 1% margin leaves room for other platforms' rounding of the search
+    assert all(r["cost_ratio"] < 1.01 for r in exact)
+    (sampled,) = [r for r in rows if r["params"]["oracle"] == "rollout"]
+    assert sampled["solver_status"] == "budget: 50 draws, 20 random-search steps (rollout oracle)"
 
 
 def test_broken_plugin_is_listed_not_fatal(site, tmp_path):
