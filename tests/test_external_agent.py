@@ -7,10 +7,14 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
+import gymnasium as gym
+import numpy as np
 import pytest
 
 import problems
-from bench import score
+from bench import Controller, score
+from bench.harness.store import Store
+from bench.report.tables import show
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.lqg_solution import lqg_solution
 from bench.toolkit.estimated_margins import LinearBatchPolicy, estimate_margins
@@ -25,13 +29,42 @@ def _load():
     return mod
 
 
-def test_example_runs_with_a_tiny_budget(capsys):
-    out = _load().main(["--iterations", "3", "--directions", "2", "--mc-episodes", "4"])
+def test_example_trains_scores_and_stores_its_agent(capsys, tmp_path):
+    db = tmp_path / "db.sqlite"
+    out = _load().main(["--iterations", "3", "--directions", "2", "--mc-episodes", "4", "--db", str(db)])
     text = capsys.readouterr().out
-    assert "EXACT (bench.score)" in text
-    assert out["exact"]["stable"]
-    assert "ESTIMATED by simulation" in text and out["estimated"]["estimated"] is True
-    assert out["estimated"]["cost"] > 0
+    assert "EXACT (bench.score)" in text and "ESTIMATED by simulation" in text
+    assert out["exact"]["stable"] and out["exact"]["estimated"] is False
+    assert out["estimated"]["estimated"] is True and out["estimated"]["cost"] > 0
+    with Store(db) as store:
+        rows = {r["method"]: r for r in store.rows()}
+    assert set(rows) == {"ars-agent-linear", "ars-agent"}
+    assert rows["ars-agent"]["info"]["spaces"] == "normalised"
+    # `show` lists both, the estimated one marked as such
+    listing = show(list(rows.values()))
+    lines = {ln.split()[0]: ln for ln in listing.splitlines() if ln.startswith("ars-agent")}
+    assert set(lines) == {"ars-agent-linear[iterations=3,order=2]", "ars-agent[iterations=3,order=2,umax=0.1]"}
+    assert "≈" in lines["ars-agent[iterations=3,order=2,umax=0.1]"]
+    assert "≈" not in lines["ars-agent-linear[iterations=3,order=2]"]
+    # the linear agent trained on the normalised spaces is the Controller with the scales put back:
+    # same episode return as the agent's own loop on the raw environment (no clipping is active)
+    agent = _load()
+    p = problems.get("flexible")
+    theta = np.array(out["theta"])
+    A, B, C = agent.RecurrentAgent(2, math.inf).matrices(theta)
+    env = gym.make("lqgbench/flexible-v1", max_episode_steps=200)
+    ret = agent.RecurrentAgent(2, math.inf).episode_return(env, theta, seed=5)
+    K = Controller.from_dict(rows["ars-agent-linear"]["controller"])
+    raw = gym.make("lqgbench/flexible-v1", max_episode_steps=200, observations="raw", actions="raw")
+    y, _ = raw.reset(seed=5)
+    z, total = np.zeros(K.order), 0.0
+    for _ in range(200):
+        u = K.CK @ z
+        z = K.AK @ z + K.BK @ y
+        y, r, *_ = raw.step(u)
+        total += r
+    assert total == pytest.approx(ret, rel=1e-9)
+    assert K.dt == p.Ts
 
 
 def test_estimates_agree_with_exact_margins_for_a_linear_policy():

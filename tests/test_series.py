@@ -114,7 +114,7 @@ def _code_strings(path: Path) -> set[str]:
 
 
 def test_report_code_names_no_method():
-    names = set(methods.names()) | {"lqr-observer"}
+    names = set(methods.names()) | {"lqr-observer", "random-search"}
     for path in sorted((REPO / "bench" / "report").glob("*.py")):
         strings = _code_strings(path)
         named = sorted(n for n in names
