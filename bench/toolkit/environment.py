@@ -5,8 +5,9 @@ public surface is the interface (``spec``: input and output counts, sample time,
 oracles that answer with costs (negative rewards), exact reward gradients for a parametrised
 policy, or rollouts. The plant matrices are held in closures of those oracles, not in any
 attribute, so a method written against this interface cannot read them. (Python offers no hard
-isolation: a determined caller can dig through closures; `tests/test_boundary.py` checks the
-interface itself.)
+isolation: a determined caller can dig through closures;
+`tests/test_rl_search.py::test_environment_exposes_no_plant_matrices` checks the interface itself.)
+What each oracle returns, costs and hides: docs/environment.md.
 """
 
 from __future__ import annotations
