@@ -14,9 +14,9 @@ import pytest
 import problems
 from bench import Controller, score
 from bench.harness.store import Store
-from bench.report.tables import show
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.lqg_solution import lqg_solution
+from bench.report.tables import show
 from bench.toolkit.estimated_margins import LinearBatchPolicy, estimate_margins
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "external_agent.py"
@@ -51,7 +51,6 @@ def test_example_trains_scores_and_stores_its_agent(capsys, tmp_path):
     agent = _load()
     p = problems.get("flexible")
     theta = np.array(out["theta"])
-    A, B, C = agent.RecurrentAgent(2, math.inf).matrices(theta)
     env = gym.make("lqgbench/flexible-v1", max_episode_steps=200)
     ret = agent.RecurrentAgent(2, math.inf).episode_return(env, theta, seed=5)
     K = Controller.from_dict(rows["ars-agent-linear"]["controller"])

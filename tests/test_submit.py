@@ -131,6 +131,14 @@ def test_an_exported_row_scores_back_to_identical_numbers(exported, tmp_path, ca
             assert _same(by_seed[k][key], stored[row["cell_id"]][key]), (k, key)
         assert by_seed[k]["params"] == {"source": "export"} and by_seed[k]["method_id"] == "copies[source=export]"
         assert by_seed[k]["info"]["source"] == f"{jsonl}:{k + 1}"
+    # the report draws the scored controller like a method's rows: its table line, the trade-off figure,
+    # the matched-margin table
+    rc, _, err = _run(capsys, "report", "--db", str(db), "--out", str(tmp_path / "rep" / "results.md"))
+    assert rc == 0, err
+    text = (tmp_path / "rep" / "results.md").read_text()
+    assert "| my-ltr |" in text and "| copies[source=export] |" in text
+    matched = text.split("## Cost versus disk margin", 1)[1]
+    assert "| my-ltr |" in matched and (tmp_path / "rep" / "figures" / "tradeoff_doyle.png").is_file()
     # scoring the same files again replaces their rows (same cell ids), it does not add rows
     with Store(db) as store:
         before = store.count()
@@ -206,6 +214,18 @@ def test_a_malformed_file_gives_one_line_error_and_writes_nothing(tmp_path, caps
     assert not db.exists()
 
 
+def test_score_usage_errors_exit_2(tmp_path, capsys, agents):
+    db = tmp_path / "db.sqlite"
+    for argv in (["score", "--problem", "doyle", "--name", "x"],
+                 ["score", "--problem", "doyle", "--name", "x", "--policy", f"{agents}:zero", "k.json"],
+                 ["score", "--problem", "nowhere", "--name", "x", "k.json"],
+                 ["score", "--problem", "doyle", "--name", "lqg", "k.json"],
+                 ["score", "--problem", "doyle", "--name", "x", "--param", "b", "k.json"]):
+        rc, _out, err = _run(capsys, *argv, "--db", str(db))
+        assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1, (argv, err)
+    assert not db.exists()
+
+
 def test_error_messages_say_what_fits_the_problem(tmp_path):
     p = problems.get("doyle")
     K = lqg_solution(p).controller.to_dict()
@@ -225,7 +245,7 @@ def test_error_messages_say_what_fits_the_problem(tmp_path):
 
 def test_a_nonlinear_policy_is_listed_with_its_interval_and_estimated_margins(agents, tmp_path, capsys):
     db = tmp_path / "db.sqlite"
-    rc, out, err = _run(capsys, "score", "--db", str(db), "--problem", "flexible", "--name", "sat-agent",
+    rc, _out, err = _run(capsys, "score", "--db", str(db), "--problem", "flexible", "--name", "sat-agent",
                         "--policy", f"{agents}:saturated", *QUICK)
     assert rc == 0, err
     with Store(db) as store:
@@ -260,7 +280,7 @@ def test_a_nonlinear_policy_is_listed_with_its_interval_and_estimated_margins(ag
 
 def test_an_unstable_policy_is_stored_as_unstable_with_no_margins(agents, tmp_path, capsys):
     db = tmp_path / "db.sqlite"
-    rc, out, err = _run(capsys, "score", "--db", str(db), "--problem", "doyle", "--name", "zero-agent",
+    rc, _out, err = _run(capsys, "score", "--db", str(db), "--problem", "doyle", "--name", "zero-agent",
                         "--policy", f"{agents}:zero", *QUICK)
     assert rc == 0, err
     assert "(1 failed)" in err

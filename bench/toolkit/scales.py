@@ -37,7 +37,6 @@ from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.lti import dlyap
 from bench.kernel.scoring import closed_loop
 
-
 #: Space modes (observations and actions).
 SPACE_MODES = ("normalised", "bounded", "raw")
 #: Default bound of the bounded and normalised spaces, in LQG standard deviations.
