@@ -383,3 +383,23 @@ def test_python_api_and_its_errors(agents, tmp_path):
     assert err.value.field == "--split-by"
     with Store(db) as store:
         assert store.count() == 1  # only the first submission was stored
+
+
+def test_table_marks_means_of_estimates_and_bounds():
+    """Two estimated seeds: means carry ``≈``; a mean over values of which one is a lower bound is a lower
+    bound (``≥``); the interval is shown for a single row only."""
+    from bench.report.tables import problem_table, table_headers
+
+    base = {"problem": "flexible", "method": "agent", "method_id": "agent", "params": {}, "status": "ok",
+            "stable": True, "estimated": True, "lqg_cost": 2.0, "m_d": math.nan, "alpha": math.nan}
+    rows = [dict(base, seed=0, cost=1.0, cost_ratio=0.5, cost_ci_low=0.9, cost_ci_high=1.1, gain_margin_low=0.5,
+                 gain_margin_high=10.0, delay_margin_steps=3, bounds={"gain_margin_high": ">="}),
+            dict(base, seed=1, cost=3.0, cost_ratio=1.5, cost_ci_low=2.9, cost_ci_high=3.1, gain_margin_low=0.3,
+                 gain_margin_high=4.0, delay_margin_steps=5, bounds={})]
+    (line,) = problem_table(rows)
+    cells = dict(zip(table_headers(rows), line))
+    assert cells["cost"] == "≈2 ± 1.41" and cells["cost ratio"] == "≈1 ± 0.707"  # sample std of 1 and 3: sqrt(2)
+    assert cells["gain margins"] == "[≈0.4, ≥ 7]" and cells["delay margin (samples)"] == "≈4 ± 1.41"
+    assert cells["m_d"] == "—" and cells["disk gain range"] == "—"
+    (single,) = problem_table(rows[:1])
+    assert dict(zip(table_headers(rows[:1]), single))["cost ratio"] == "≈0.5 [0.45, 0.55]"

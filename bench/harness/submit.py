@@ -188,8 +188,8 @@ def controller_from_mapping(data: Any, problem: "Problem", where: str) -> Contro
     if DK is not None and DK.shape != (m, p):
         raise InvalidDataError(f"{where}: {names['DK']}", f"has shape {DK.shape} but problem {problem.name!r} needs "
                                                           f"{m} x {p} ({inputs} x {outputs})")
-    if "order" in data and data["order"] != k:
-        raise InvalidDataError(f"{where}: order", f"says {data['order']!r} but AK is {k} x {k}")
+    if "order" in data and np.asarray(data["order"]).reshape(-1).tolist() != [k]:
+        raise InvalidDataError(f"{where}: order", f"says {np.asarray(data['order']).tolist()!r} but AK is {k} x {k}")
     dt_arr = _matrix(data[dt_keys[0]], where, dt_keys[0]).reshape(-1)
     if dt_arr.size != 1 or not dt_arr[0] > 0:
         raise InvalidDataError(f"{where}: {dt_keys[0]}", f"must be one positive sample time, got {data[dt_keys[0]]!r}")

@@ -114,13 +114,13 @@ def _has_delay(rows: Sequence[dict[str, Any]]) -> bool:
                for r in rows)
 
 
-def headers(rows: Sequence[dict[str, Any]]) -> tuple[str, ...]:
+def table_headers(rows: Sequence[dict[str, Any]]) -> tuple[str, ...]:
     """The columns of ``rows``' table: `HEADERS`, plus `DELAY_HEADER` where any row has a delay margin."""
     return HEADERS + ((DELAY_HEADER,) if _has_delay(rows) else ())
 
 
 def problem_table(rows: Sequence[dict[str, Any]]) -> list[list[str]]:
-    """The body of one problem's table: one list of cells per method id (see `headers`)."""
+    """The body of one problem's table: one list of cells per method id (see `table_headers`)."""
     groups: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault(r.get("method_id") or r["method"], []).append(r)
@@ -214,7 +214,7 @@ def show(rows: Sequence[dict[str, Any]]) -> str:
     for problem, prows in by_problem(rows).items():
         title = _problem_title(problem)
         parts.append(f"== {problem}" + (f": {title}" if title else "") + f" ({len(prows)} rows)")
-        parts.append(text_table(headers(prows), problem_table(prows)))
+        parts.append(text_table(table_headers(prows), problem_table(prows)))
     note = estimated_note(rows)
     return "\n\n".join(parts + ([note] if note else []))
 
@@ -236,7 +236,7 @@ def results_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
         if cmds:
             parts.append("Reproduce: " + "; ".join(f"`{c}`" if not c.startswith("...") else c for c in cmds))
             parts.append("")
-        parts.append(markdown_table(headers(prows), problem_table(prows)))
+        parts.append(markdown_table(table_headers(prows), problem_table(prows)))
         note = estimated_note(prows)
         if note:
             parts += ["", note]
