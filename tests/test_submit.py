@@ -26,7 +26,7 @@ from bench.kernel.errors import InvalidDataError
 from bench.kernel.lqg_solution import lqg_solution
 from bench.report.document import write_report
 from bench.report.export import export_text
-from bench.report.tables import ESTIMATE_NOTE, show
+from bench.report.tables import ESTIMATE_NOTE, problem_table, show, table_headers
 from bench.toolkit.estimated_margins import LinearBatchPolicy, estimate_margins
 from bench.toolkit.scales import lqg_scales
 
@@ -388,7 +388,6 @@ def test_python_api_and_its_errors(agents, tmp_path):
 def test_table_marks_means_of_estimates_and_bounds():
     """Two estimated seeds: means carry ``≈``; a mean over values of which one is a lower bound is a lower
     bound (``≥``); the interval is shown for a single row only."""
-    from bench.report.tables import problem_table, table_headers
 
     base = {"problem": "flexible", "method": "agent", "method_id": "agent", "params": {}, "status": "ok",
             "stable": True, "estimated": True, "lqg_cost": 2.0, "m_d": math.nan, "alpha": math.nan}
