@@ -57,6 +57,7 @@ from gymnasium import spaces
 
 import problems as _problems
 from bench.kernel.errors import InvalidDataError, InvalidProblemError
+from bench.kernel.validation import positive_number
 from bench.toolkit.perturbation import PerturbationLevel
 from bench.toolkit.rollout import LinearPlant
 from bench.toolkit.scales import LIMIT, SPACE_MODES, Spaces, lqg_scales
@@ -121,13 +122,7 @@ class LqgEnv(gym.Env):
         if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
             raise InvalidDataError("max_steps", f"must be a positive integer or None, got {max_steps!r}")
         if divergence is not None:
-            try:
-                d = float(divergence)
-            except (TypeError, ValueError):
-                d = float("nan")
-            if isinstance(divergence, bool) or not np.isfinite(d) or d <= 0:
-                raise InvalidDataError("divergence", f"must be a positive number or None, got {divergence!r}")
-            divergence = d
+            divergence = positive_number("divergence", divergence, "a positive number or None")
         plant = LinearPlant.from_problem(prob)
         if not plant.strictly_proper:
             raise InvalidProblemError("D", f"problem {prob.name!r} has D != 0: the observation y_t would depend on "

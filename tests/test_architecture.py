@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
+from bench.report import document
 
 REPO = Path(__file__).resolve().parent.parent
 PROJECT = ("bench", "methods", "problems")
@@ -117,12 +117,10 @@ def test_methods_load_no_harness_or_report():
     assert _above(loaded, ("bench.harness", "bench.report", "bench.cli")) == []
 
 
-@pytest.mark.parametrize("module", ["bench.report.document", "bench.report.tables"])
-def test_report_sections_are_declared_not_registered(module):
+def test_report_sections_are_declared_not_registered():
     # The report's sections are a tuple in one place; importing a module never appends to a list.
-    mod = __import__(module, fromlist=["_"])
-    sections = getattr(mod, "SECTIONS", ())
-    assert isinstance(sections, tuple)
+
+    assert isinstance(document.SECTIONS, tuple) and len(document.SECTIONS) == 3
     for path in source_files("bench/report"):
         text = path.read_text(encoding="utf-8")
         assert "SECTIONS.append" not in text and "importlib" not in text, path.name

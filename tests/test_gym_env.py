@@ -290,3 +290,11 @@ def test_lqg_scales_match_a_hand_built_closed_loop(name):
     assert s.rms_x == pytest.approx(math.sqrt(np.trace(X[:n, :n])), rel=1e-8)
     assert np.trace(p.Q @ X[:n, :n]) + np.trace(p.R @ cov_u) == pytest.approx(sol.cost, rel=1e-8)
     assert s.cost == sol.cost
+
+
+@pytest.mark.parametrize("kwargs,field", [({"divergence": -1.0}, "divergence"), ({"divergence": True}, "divergence"),
+                                          ({"divergence": math.inf}, "divergence"), ({"limit": 0}, "limit"),
+                                          ({"limit": "ten"}, "limit")])
+def test_bad_divergence_or_limit_names_the_field(kwargs, field):
+    with pytest.raises(InvalidDataError, match=rf"^{field}: must be a positive number"):
+        LqgEnv("doyle", **kwargs)

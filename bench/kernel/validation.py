@@ -68,3 +68,20 @@ def check_definite(
         raise error(field, f"must be positive definite (smallest eigenvalue {eigs.min():.3g})")
     if not strict and eigs.min() < -1e-10 * scale:
         raise error(field, f"must be positive semidefinite (smallest eigenvalue {eigs.min():.3g})")
+
+
+def positive_number(field: str, value: Any, what: str = "a positive number") -> float:
+    """``value`` as a finite float ``> 0``; `InvalidDataError` naming ``field`` otherwise (booleans refused).
+
+    Examples
+    --------
+    >>> positive_number("limit", 10)
+    10.0
+    """
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = float("nan")
+    if isinstance(value, bool) or not np.isfinite(number) or number <= 0:
+        raise InvalidDataError(field, f"must be {what}, got {value!r}")
+    return number

@@ -36,6 +36,7 @@ from bench.kernel.errors import InvalidDataError
 from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.lti import dlyap
 from bench.kernel.scoring import closed_loop
+from bench.kernel.validation import positive_number
 
 #: Space modes (observations and actions).
 SPACE_MODES = ("normalised", "bounded", "raw")
@@ -143,12 +144,7 @@ class Spaces:
         for field, mode in (("observations", observations), ("actions", actions)):
             if mode not in SPACE_MODES:
                 raise InvalidDataError(field, f"must be one of {', '.join(SPACE_MODES)}; got {mode!r}")
-        try:
-            lim = float(limit)
-        except (TypeError, ValueError):
-            lim = float("nan")
-        if isinstance(limit, bool) or not np.isfinite(lim) or lim <= 0:
-            raise InvalidDataError("limit", f"must be a positive number of standard deviations, got {limit!r}")
+        lim = positive_number("limit", limit, "a positive number of standard deviations")
         s = lqg_scales(problem)
         obs_scale = np.where(s.sigma_y > 0, s.sigma_y, 1.0)
         act_scale = lim * np.where(s.sigma_u > 0, s.sigma_u, 1.0)
