@@ -1,12 +1,14 @@
 """The exact policy oracle against an independent adjoint formula, finite differences and the scorer."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import scipy.linalg
 
 import problems
+from bench.kernel.errors import InvalidDataError
 from bench.kernel.scoring import exact_cost
 from bench.toolkit.oracle import PolicyOracle, adjoint_gradient, closed_loop_data
 from bench.toolkit.policies import make
@@ -40,10 +42,14 @@ def case(request):
     return p, par, th
 
 
-@pytest.mark.parametrize("jit", [False, True])
-def test_cost_and_gradient_match_adjoint_and_scorer(case, jit):
+# (solver, jit): casadi's dense solve in its virtual machine and compiled, and the eigen solve.
+SOLVERS = [("dense", False), ("dense", True), ("eigen", "auto")]
+
+
+@pytest.mark.parametrize("solver, jit", SOLVERS)
+def test_cost_and_gradient_match_adjoint_and_scorer(case, solver, jit):
     p, par, th = case
-    res = PolicyOracle(p, par, jit=jit)(th)
+    res = PolicyOracle(p, par, solver=solver, jit=jit)(th)
     J, g = adjoint_gradient(p, par, th)
     # Both are exact formulas solved in double precision; 1e-8 leaves room for the
     # conditioning of the Lyapunov solves (kappa ~ 1e3..1e5 here).
@@ -66,25 +72,25 @@ def test_adjoint_matches_central_differences(case):
     np.testing.assert_allclose(fd, g, rtol=1e-6, atol=1e-6 * np.abs(g).max())
 
 
-def test_input_gain_matches_scorer_on_perturbed_plant():
-    from dataclasses import replace
-
+@pytest.mark.parametrize("solver", ["dense", "eigen"])
+def test_input_gain_matches_scorer_on_perturbed_plant(solver):
     p = problems.get("doyle")
     par = make("companion", 2)
     th = np.array(p.reference["theta_lqg"])
-    oracle = PolicyOracle(p, par)
+    oracle = PolicyOracle(p, par, solver=solver)
     for gval in (0.999, 1.0005):
         res = oracle(th, gain=[gval])
         ref = exact_cost(replace(p, B=p.B * gval), par.controller(th, p.Ts))
         assert res.cost[0] == pytest.approx(ref, rel=1e-8) if math.isfinite(ref) else res.cost[0] == math.inf
 
 
-def test_step_perturbation_is_the_generalised_lyapunov_equation():
+@pytest.mark.parametrize("solver", ["dense", "eigen"])
+def test_step_perturbation_is_the_generalised_lyapunov_equation(solver):
     p = problems.get("flexible")
     par = make("controllable", 3)
     th = _stable_point(p, par, [0, -2, 0, -0.1, 0, -0.3], [1, 0, 2, 0, 0.3, 0])
     s = 0.2 ** 2 / 3
-    res = PolicyOracle(p, par)(th, var=[s])
+    res = PolicyOracle(p, par, solver=solver)(th, var=[s])
     # Reference: vec(X) = (I - A(x)A - s E(x)E)^-1 vec(W) with E = [B; 0][0 CK].
     Acl, Wcl, M = closed_loop_data(p, par, th)
     _, _, CK = par.matrices(th)
@@ -96,12 +102,13 @@ def test_step_perturbation_is_the_generalised_lyapunov_equation():
     assert res.cost[0] > PolicyOracle(p, par)(th).cost[0]
 
 
-def test_unstable_rows_are_inf_with_zero_gradient_and_batch_matches_single():
+@pytest.mark.parametrize("solver", ["dense", "eigen"])
+def test_unstable_rows_are_inf_with_zero_gradient_and_batch_matches_single(solver):
     p = problems.get("doyle")
     par = make("companion", 2)
     rng = np.random.default_rng(0)
     theta = rng.uniform([-0.2, -0.2, -40, 0], [0, 0, 0, 40], size=(3000, 4))
-    oracle = PolicyOracle(p, par)
+    oracle = PolicyOracle(p, par, solver=solver)
     res = oracle(theta)
     rho = np.array([np.max(np.abs(np.linalg.eigvals(closed_loop_data(p, par, t)[0]))) for t in theta])
     np.testing.assert_array_equal(res.stable, rho < 1)
@@ -120,3 +127,69 @@ def test_adjoint_with_scipy_lyapunov_agrees():
     J2, g2 = adjoint_gradient(p, par, th, lyap=scipy.linalg.solve_discrete_lyapunov)
     assert J1 == pytest.approx(J2, rel=1e-10)
     np.testing.assert_allclose(g1, g2, rtol=1e-8)
+
+
+def _random_problem(n_cl, seed=0):
+    """A seeded random SISO plant of order ``n_cl - 2`` (spectral radius 0.9) for a companion-2 policy."""
+    rng = np.random.default_rng(seed + n_cl)
+    n = n_cl - 2
+    A = rng.standard_normal((n, n))
+    A *= 0.9 / np.max(np.abs(np.linalg.eigvals(A)))
+    return problems.Problem(name=f"random-{n_cl}", A=A, B=rng.standard_normal((n, 1)), Bw=np.eye(n),
+                            C=rng.standard_normal((1, n)), Q=np.eye(n), R=np.eye(1), W=np.eye(n), V=np.eye(1),
+                            Ts=1.0)
+
+
+@pytest.mark.parametrize("n_cl", [20, 40])
+def test_high_order_loops_match_scorer_and_central_differences(n_cl):
+    p, par = _random_problem(n_cl), make("companion", 2)
+    oracle = PolicyOracle(p, par)
+    assert oracle.solver == "eigen"
+    draws = np.random.default_rng(0).uniform(-0.1, 0.1, (200, par.n_theta))
+    ok = oracle(draws, gain=[1.1], var=[0.01], gradient=False).stable
+    th = draws[np.flatnonzero(ok)[0]]
+    for var in (0.0, 0.01):
+        res = oracle(th, gain=[1.1], var=[var])
+        if var == 0.0:
+            ref = exact_cost(replace(p, B=p.B * 1.1), par.controller(th, p.Ts))
+            # The scorer's Bartels-Stewart solve and the eigen solve, both backward stable at
+            # spectral radius ~0.9: 1e-9 relative is the oracle's stated agreement.
+            assert res.cost[0] == pytest.approx(ref, rel=1e-9)
+        fd = np.empty(par.n_theta)
+        for i in range(par.n_theta):
+            e = np.zeros(par.n_theta)
+            e[i] = 1e-6
+            up, down = (oracle(th + d, gain=[1.1], var=[var], gradient=False).cost[0] for d in (e, -e))
+            fd[i] = (up - down) / 2e-6
+        # The cost is steep here (|g| ~ 5e3; the central difference's error is 1e-2 at h = 1e-5 and
+        # shrinks like h^2). At h = 1e-6 truncation (~1e-4) and rounding (eps J / h ~ 1e-8) are below
+        # 1e-6 relative to |g|_max.
+        np.testing.assert_allclose(res.gradient[0], fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+
+
+def test_dense_and_eigen_solvers_agree_with_feedthrough_gain_and_noise():
+    # Two independent constructions of J and dJ/dtheta: automatic differentiation through casadi's
+    # dense solve, and the adjoint formula on the eigen solve. D != 0 exercises every BK D CK term.
+    p = problems.get("flexible")
+    p = replace(p, D=np.array([[0.05]]))
+    par = make("controllable", 3)
+    rng = np.random.default_rng(4)
+    lo, hi = np.array([0, -2, 0, -0.1, 0, -0.3]), np.array([1, 0, 2, 0, 0.3, 0])
+    stabilising = [_stable_point(p, par, lo, hi, seed) for seed in range(150)]
+    theta = np.vstack([stabilising, lo + (hi - lo) * rng.random((50, 6))])
+    gain = rng.uniform(0.7, 1.3, (200, 1))
+    var = rng.uniform(0.0, 0.05, (200, 1))
+    dense = PolicyOracle(p, par, solver="dense", jit=False)(theta, gain, var)
+    eigen = PolicyOracle(p, par, solver="eigen")(theta, gain, var)
+    np.testing.assert_array_equal(dense.stable, eigen.stable)
+    ok = dense.stable
+    assert 100 < ok.sum() < 200
+    # The dense solve of the 28-unknown system loses ~kappa eps; 1e-8 relative covers kappa ~ 1e7.
+    np.testing.assert_allclose(eigen.cost[ok], dense.cost[ok], rtol=1e-8)
+    scale = np.abs(dense.gradient[ok]).max(axis=1, keepdims=True)
+    assert np.max(np.abs(eigen.gradient[ok] - dense.gradient[ok]) / scale) < 1e-7
+
+
+def test_unknown_solver_is_a_clear_error():
+    with pytest.raises(InvalidDataError, match="solver"):
+        PolicyOracle(problems.get("doyle"), make("companion", 2), solver="fast")

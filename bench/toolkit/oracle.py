@@ -11,15 +11,20 @@ multiplicative noise ``delta_t`` of per-channel variance ``s`` redrawn every tim
 
 (for ``s = 0`` the ordinary one; for ``s > 0`` the loop must be *mean-square* stable), and the
 cost weights the controller's output ``u`` (not the perturbed input), as in
-`bench.toolkit.environment.Environment.cost`. ``J`` and ``dJ/dtheta`` are computed by casadi: the
-Lyapunov equation is written on the ``n(n+1)/2`` free entries of the symmetric ``X`` and solved
-symbolically, the gradient is reverse-mode automatic differentiation through that solve, and
-the function is evaluated for a whole batch of ``(theta, g, s)`` columns at once (casadi
-``Function.map``, optionally JIT-compiled C). ``benchmarks/oracle_throughput.py`` measures it.
+`bench.toolkit.environment.Environment.cost`. The whole batch of ``(theta, g, s)`` rows is
+evaluated at once by one of two solvers (`PolicyOracle`'s ``solver``):
 
-Stability is tested in the same solve (Stein's theorem): the loop is (mean-square) stable iff
-the solution of ``Z = Acl Z Acl' + sum_i s_i E_i Z E_i' + I`` is positive definite. Unstable
-rows return ``J = inf`` and a zero gradient, never NaN.
+- ``dense`` (casadi): the Lyapunov equation written on the ``n(n+1)/2`` free entries of the
+  symmetric ``X`` and solved by a pivoted factorisation, the gradient by reverse-mode automatic
+  differentiation through that solve, mapped over the batch (``Function.map``, JIT-compiled C).
+  O(n^6) per policy, and the fastest for small closed loops.
+- ``eigen`` (numpy): `bench.kernel.stein.solve_stein_pair` solves the equation and its adjoint
+  from one eigendecomposition of ``Acl`` per policy (batched LAPACK, O(n^3) per policy, a
+  Schur-based fallback for ill-conditioned eigenvectors), and the gradient follows from the
+  adjoint formula as one matrix product with the parametrisation's linear part.
+
+``benchmarks/oracle_throughput.py`` measures both. Unstable rows return ``J = inf`` and a zero
+gradient, never NaN.
 
 `adjoint_gradient` is the independent numpy reference (one extra Lyapunov solve).
 """
@@ -27,19 +32,40 @@ rows return ``J = inf`` and a zero gradient, never NaN.
 from __future__ import annotations
 
 import math
+import os
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from bench.kernel.errors import InvalidDataError
-from bench.kernel.lti import dlyap
+from bench.kernel.lti import dlyap, psd_factor
+from bench.kernel.stein import solve_stein_pair
 from bench.toolkit.policies import Parametrisation
 
-# Rows are pushed through casadi in chunks of this many columns (one mapped call per chunk).
+# Rows are pushed through casadi in chunks of at most this many columns (one mapped call per chunk),
+# the smallest chunk padded to _MIN_MAP columns.
 _CHUNK = 2048
-# Largest closed-loop order compiled by default (see PolicyOracle's ``jit``).
+_MIN_MAP = 16
+# Largest closed-loop order solved densely by default (see PolicyOracle's ``solver``), and the
+# largest the dense solver compiles by default (its ``jit="auto"``).
+DENSE_MAX_ORDER = 5
 _JIT_MAX_ORDER = 8
+SOLVERS = ("auto", "dense", "eigen")
+# The eigen solver splits a batch over threads only when each gets at least this many rows.
+_MIN_THREAD_ROWS = 16
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+def _pool(threads: int) -> ThreadPoolExecutor:
+    """A process-wide thread pool per size (threads are reused: starting them per call costs more
+    than a small batch)."""
+    if threads not in _POOLS:
+        _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="lqgbench-oracle")
+    return _POOLS[threads]
 
 
 def _jit_directory() -> str:
@@ -47,9 +73,6 @@ def _jit_directory() -> str:
 
     casadi gives each file a unique name and deletes it when the compiled function is released.
     """
-    import os
-    import tempfile
-
     path = os.path.join(tempfile.gettempdir(), "lqgbench-jit")
     os.makedirs(path, exist_ok=True)
     return path + os.sep
@@ -106,26 +129,100 @@ class PolicyOracle:
         The plant (kept private to this object).
     parametrisation : Parametrisation
         Policy form; its sizes must match the plant's inputs and outputs.
+    solver : {"auto", "dense", "eigen"}
+        ``"dense"``: casadi, the Lyapunov equation on the ``n(n+1)/2`` free entries of ``X`` solved
+        densely (O(n^6) per policy) and the gradient by reverse-mode automatic differentiation.
+        ``"eigen"``: numpy, one eigendecomposition of the closed loop per policy serving the
+        equation and its adjoint (`bench.kernel.stein.solve_stein_pair`, O(n^3) per policy), the
+        gradient by the adjoint formula. ``"auto"`` (default) takes ``"dense"`` for closed loops of
+        at most `DENSE_MAX_ORDER` (5) states, where its compiled code is faster, and ``"eigen"``
+        above (``benchmarks/oracle_throughput.py`` measures both; docs/rl-search.md has the figures).
     jit : bool or "auto"
-        Compile the casadi functions to C (casadi's own QR linear solver, which code-generates)
-        with the system compiler; otherwise casadi's virtual machine calls LAPACK's pivoted LU.
-        ``"auto"`` (default) compiles when the closed loop has at most `_JIT_MAX_ORDER` states,
-        where compiled code measured 2-6x faster per policy than the virtual machine (n = 6
-        two-mass-spring: 28 vs 176 us; n = 7 flexible: 27 vs 61 us; n = 8 Boeing 747: 92 vs
-        285 us) after a one-off compilation of 1.5-3.5 s, which `cached_oracle` amortises
-        across cells. Falls back to the virtual machine if compilation fails.
+        Dense solver only: compile the casadi functions to C (casadi's own QR linear solver, which
+        code-generates) with the system compiler; otherwise casadi's virtual machine calls
+        LAPACK's pivoted LU. ``"auto"`` (default) compiles when the closed loop has at most 8
+        states, after a one-off compilation of 0.5-2 s that `cached_oracle` amortises across
+        cells. Falls back to the virtual machine if compilation fails.
+    threads : int, optional
+        Threads per batch (default: up to 2, the cores of the reference machine).
     """
 
-    def __init__(self, problem: Any, parametrisation: Parametrisation, *, jit: bool | str = "auto") -> None:
-        import casadi as ca
-
+    def __init__(self, problem: Any, parametrisation: Parametrisation, *, solver: str = "auto",
+                 jit: bool | str = "auto", threads: int | None = None) -> None:
         par = parametrisation
         m, p = problem.n_inputs, problem.n_outputs
         if (par.n_inputs, par.n_outputs) != (m, p):
             raise InvalidDataError("parametrisation", f"{par.name} is for {par.n_inputs} inputs / {par.n_outputs} "
                                                       f"outputs; the problem has {m} / {p}")
+        if solver not in SOLVERS:
+            raise InvalidDataError("solver", f"must be one of {', '.join(SOLVERS)}, got {solver!r}")
         self.n_theta = par.n_theta
         self.n_inputs = m
+        self.order = problem.A.shape[0] + par.order
+        self.threads = max(1, int(threads if threads is not None else min(2, os.cpu_count() or 1)))
+        if solver == "auto":
+            solver = "dense" if self.order <= DENSE_MAX_ORDER else "eigen"
+        self.solver = solver
+        if solver == "dense":
+            self._impl: Any = _DenseSolver(problem, par, jit, self.threads)
+            self.jit = self._impl.jit
+        else:
+            self._impl = _EigenSolver(problem, par)
+            self.jit = False
+
+    def __call__(self, theta: np.ndarray, gain: np.ndarray | None = None, var: np.ndarray | None = None,
+                 *, gradient: bool = True) -> OracleResult:
+        """Evaluate a batch.
+
+        Parameters
+        ----------
+        theta : array_like, shape (N, n_theta) or (n_theta,)
+            Policies.
+        gain : array_like, shape (N, m) or (m,), optional
+            Constant input gain ``g`` per row (``1 + delta``); ones when omitted.
+        var : array_like, shape (N, m) or (m,), optional
+            Variance of the per-step input noise per row (``step`` perturbation); zero when omitted.
+        gradient : bool
+            Also return ``dJ/dtheta``.
+        """
+        theta = np.asarray(theta, dtype=float)
+        if theta.ndim == 1:
+            theta = theta[None]
+        if theta.ndim != 2 or theta.shape[1] != self.n_theta:
+            raise InvalidDataError("theta", f"expected shape (N, {self.n_theta}), got {theta.shape}")
+        rows = theta.shape[0]
+        m = self.n_inputs
+        gain = np.broadcast_to(np.ones(m) if gain is None else np.asarray(gain, dtype=float), (rows, m))
+        var = np.broadcast_to(np.zeros(m) if var is None else np.asarray(var, dtype=float), (rows, m))
+        if np.any(var < 0):
+            raise InvalidDataError("var", "input-noise variances must be >= 0")
+        if self.solver == "eigen" and self.threads > 1 and rows >= 2 * _MIN_THREAD_ROWS:
+            cuts = np.linspace(0, rows, self.threads + 1).astype(int)
+            parts = list(_pool(self.threads).map(
+                lambda sl: self._impl(theta[sl], gain[sl], var[sl], gradient),
+                [slice(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:])]))
+            cost = np.concatenate([q[0] for q in parts])
+            grad = np.concatenate([q[1] for q in parts]) if gradient else None
+            stable = np.concatenate([q[2] for q in parts])
+        else:
+            cost, grad, stable = self._impl(theta, gain, var, gradient)
+        stable = stable & np.isfinite(cost) & (cost >= 0)
+        if gradient:
+            stable &= np.all(np.isfinite(grad), axis=1)
+            grad[~stable] = 0.0
+        cost[~stable] = math.inf
+        return OracleResult(cost=cost, gradient=grad, stable=stable)
+
+
+class _DenseSolver:
+    """casadi: the symmetric-unknown Lyapunov system solved densely, gradient by automatic differentiation.
+
+    Stability is tested in the same solve (Stein's theorem): the loop is (mean-square) stable iff
+    the solution of ``Z = Acl Z Acl' + sum_i s_i E_i Z E_i' + I`` is positive definite.
+    """
+
+    def __init__(self, problem: Any, par: Parametrisation, jit: bool | str, threads: int) -> None:
+        m = problem.n_inputs
         ts = ca.SX.sym("theta", par.n_theta)
         gain = ca.SX.sym("gain", m)
         var = ca.SX.sym("var", m)
@@ -155,79 +252,165 @@ class PolicyOracle:
         self.jit = _use_jit(jit, N)
         theta, g_mx, s_mx = ca.MX.sym("theta", par.n_theta), ca.MX.sym("gain", m), ca.MX.sym("var", m)
         lhs, rhs, mrow = parts(theta, g_mx, s_mx)
-        sol = ca.solve(lhs, rhs, "qr" if self.jit else "lapacklu")
-        J = ca.mtimes(mrow, sol[:, 0])
-        Z = ca.mtimes(ca.DM(Dm), sol[:, 1])
-        opts = {"jit": True, "compiler": "shell",
-                "jit_options": {"flags": ["-O2"], "verbose": False, "directory": _jit_directory()}}
-        args = ([theta, g_mx, s_mx], [J, ca.gradient(J, theta), Z]), ([theta, g_mx, s_mx], [J, Z])
-        try:
-            self._fg = ca.Function("policy_cost_grad", *args[0], opts if self.jit else {})
-            self._f = ca.Function("policy_cost", *args[1], opts if self.jit else {})
-        except RuntimeError:  # no working C compiler: casadi's virtual machine with LAPACK's LU
-            self.jit = False
-            sol = ca.solve(lhs, rhs, "lapacklu")
+
+        def functions(linsol: str, opts: dict[str, Any]) -> tuple[Any, Any]:
+            sol = ca.solve(lhs, rhs, linsol)
             J = ca.mtimes(mrow, sol[:, 0])
             Z = ca.mtimes(ca.DM(Dm), sol[:, 1])
-            self._fg = ca.Function("policy_cost_grad", [theta, g_mx, s_mx], [J, ca.gradient(J, theta), Z])
-            self._f = ca.Function("policy_cost", [theta, g_mx, s_mx], [J, Z])
+            return (ca.Function("policy_cost_grad", [theta, g_mx, s_mx], [J, ca.gradient(J, theta), Z], opts),
+                    ca.Function("policy_cost", [theta, g_mx, s_mx], [J, Z], opts))
+
+        opts = {"jit": True, "compiler": "shell",
+                "jit_options": {"flags": ["-O2"], "verbose": False, "directory": _jit_directory()}}
+        try:
+            self._fg, self._f = functions("qr", opts) if self.jit else functions("lapacklu", {})
+        except RuntimeError:  # no working C compiler: casadi's virtual machine with LAPACK's LU
+            self.jit = False
+            self._fg, self._f = functions("lapacklu", {})
         self._N = N
+        self._n_theta = par.n_theta
+        self._threads = threads
         self._maps: dict[tuple[bool, int], Any] = {}
 
-    def _mapped(self, gradient: bool, size: int) -> Any:
+    def _mapped(self, gradient: bool, size: int) -> tuple[Any, list[np.ndarray], list[np.ndarray]]:
+        """The function mapped over ``size`` columns, bound to numpy buffers (casadi's zero-copy call)."""
         key = (gradient, size)
         if key not in self._maps:
             f = self._fg if gradient else self._f
-            self._maps[key] = f.map(size, "thread", 2) if size > 1 else f
-        return self._maps[key]
+            f = f.map(size, "thread", self._threads) if size > 1 else f
+            buf, trigger = f.buffer()
+            args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+            res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+            for i, a in enumerate(args):
+                buf.set_arg(i, memoryview(a))
+            for i, r in enumerate(res):
+                buf.set_res(i, memoryview(r))
+            self._maps[key] = (f, buf, trigger, args, res)
+        _, _, trigger, args, res = self._maps[key]
+        return trigger, args, res
 
-    def __call__(self, theta: np.ndarray, gain: np.ndarray | None = None, var: np.ndarray | None = None,
-                 *, gradient: bool = True) -> OracleResult:
-        """Evaluate a batch.
-
-        Parameters
-        ----------
-        theta : array_like, shape (N, n_theta) or (n_theta,)
-            Policies.
-        gain : array_like, shape (N, m) or (m,), optional
-            Constant input gain ``g`` per row (``1 + delta``); ones when omitted.
-        var : array_like, shape (N, m) or (m,), optional
-            Variance of the per-step input noise per row (``step`` perturbation); zero when omitted.
-        gradient : bool
-            Also return ``dJ/dtheta``.
-        """
-        theta = np.asarray(theta, dtype=float)
-        if theta.ndim == 1:
-            theta = theta[None]
-        if theta.ndim != 2 or theta.shape[1] != self.n_theta:
-            raise InvalidDataError("theta", f"expected shape (N, {self.n_theta}), got {theta.shape}")
+    def __call__(self, theta: np.ndarray, gain: np.ndarray, var: np.ndarray,
+                 gradient: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         rows = theta.shape[0]
-        m = self.n_inputs
-        gain = np.broadcast_to(np.ones(m) if gain is None else np.asarray(gain, dtype=float), (rows, m))
-        var = np.broadcast_to(np.zeros(m) if var is None else np.asarray(var, dtype=float), (rows, m))
-        if np.any(var < 0):
-            raise InvalidDataError("var", "input-noise variances must be >= 0")
         cost = np.empty(rows)
-        grad = np.empty((rows, self.n_theta)) if gradient else None
+        grad = np.empty((rows, self._n_theta)) if gradient else None
         Z = np.empty((rows, self._N, self._N))
-        for start in range(0, rows, _CHUNK):
-            stop = min(rows, start + _CHUNK)
+        for start, stop, width in _chunks(rows):
             size = stop - start
-            # Pad to a power of two so that only a handful of mapped (compiled) sizes exist.
-            width = min(_CHUNK, 1 << max(0, size - 1).bit_length())
             pad = np.arange(start, start + width).clip(max=stop - 1)
-            f = self._mapped(gradient, width)
-            out = f(theta[pad].T, gain[pad].T, var[pad].T)
-            cost[start:stop] = np.asarray(out[0]).ravel()[:size]
+            trigger, args, res = self._mapped(gradient, width)
+            # casadi's column-major (n, width) inputs are numpy's row-major (width, n).
+            args[0][:] = theta[pad].ravel()
+            args[1][:] = gain[pad].ravel()
+            args[2][:] = var[pad].ravel()
+            trigger()
+            cost[start:stop] = res[0][:size]
             if gradient:
-                grad[start:stop] = np.asarray(out[1]).T[:size]
-            Z[start:stop] = np.asarray(out[-1]).T[:size].reshape(size, self._N, self._N, order="F")
-        stable = _positive_definite(Z) & np.isfinite(cost) & (cost >= 0)
-        if gradient:
-            stable &= np.all(np.isfinite(grad), axis=1)
-            grad[~stable] = 0.0
-        cost[~stable] = math.inf
-        return OracleResult(cost=cost, gradient=grad, stable=stable)
+                grad[start:stop] = res[1].reshape(width, self._n_theta)[:size]
+            Z[start:stop] = res[-1].reshape(width, self._N, self._N)[:size]
+        return cost, grad, _positive_definite(Z)
+
+
+def _chunks(rows: int) -> list[tuple[int, int, int]]:
+    """``(start, stop, width)`` blocks covering ``rows``: widths are powers of two (a handful of mapped
+    sizes exist), at most `_CHUNK`, padded only in the last block below `_MIN_MAP` rows."""
+    out = []
+    start = 0
+    while start < rows:
+        left = rows - start
+        width = _CHUNK if left >= _CHUNK else max(_MIN_MAP, 1 << (left.bit_length() - 1))
+        out.append((start, min(rows, start + width), width))
+        start += width
+    return out
+
+
+class _EigenSolver:
+    """numpy: the closed loop's Stein pair by `bench.kernel.stein.solve_stein_pair`, gradient by the adjoint.
+
+    With ``X`` (covariance) and ``Y`` (adjoint, ``Y = Acl' Y Acl + sum s_i (b_i'Yb_i) c_i c_i' + M``)
+    and ``G = 2 Y Acl X``, differentiating ``J = tr(M X)`` along any direction gives (seed appendix)
+
+        dJ = <dAcl, G> + <dWcl, Y> + <dM, X>
+             + sum_i 2 s_i [(c_i'Xc_i)(b_i'Y db_i) + (b_i'Yb_i)(c_i'X dc_i)],
+
+    ``<P, Q> = tr(P'Q)``, for the noise channels ``E_i = b_i c_i'``, ``b_i = [B e_i; BK D e_i]``,
+    ``c_i = [0; CK' e_i]``. By the block structure of ``Acl``, ``Wcl = diag(Bw W Bw', BK V BK')`` and
+    ``M = diag(Q, CK' R CK)`` this is ``<dAK, gAK> + <dBK, gBK> + <dCK, gCK>`` with the matrices of
+    `_EigenSolver.__call__`, and the affine parametrisation turns that into one matrix product.
+    """
+
+    def __init__(self, problem: Any, par: Parametrisation) -> None:
+        self.A, self.B, self.C, self.D = (np.asarray(x, dtype=float) for x in (problem.A, problem.B, problem.C,
+                                                                                problem.D))
+        self.V = np.asarray(problem.V, dtype=float)
+        self.R = np.asarray(problem.R, dtype=float)
+        self.Fw = np.asarray(problem.Bw, dtype=float) @ psd_factor(np.asarray(problem.W, dtype=float))
+        self.Fv = psd_factor(self.V)
+        self.Hq = psd_factor(np.asarray(problem.Q, dtype=float)).T
+        self.Hr = psd_factor(self.R).T
+        self.par = par
+        k, p, m = par.order, problem.n_outputs, problem.n_inputs
+        # d(vec AK, vec BK, vec CK)/dtheta: the parametrisation's linear part as one matrix.
+        offsets = np.cumsum([0, k * k, k * p])
+        widths = (k, p, k)
+        self.basis = np.zeros((k * k + k * p + m * k, par.n_theta))
+        for mat, r, c, i, coef in par.terms:
+            self.basis[offsets[mat] + r * widths[mat] + c, i] += coef
+
+    def __call__(self, theta: np.ndarray, gain: np.ndarray, var: np.ndarray,
+                 gradient: bool) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        A, B, C, D = self.A, self.B, self.C, self.D
+        n, m = B.shape
+        AK, BK, CK = self.par.matrices_batch(theta)
+        rows, k = theta.shape[0], AK.shape[1]
+        Bg = B[None] * gain[:, None, :]
+        Dg = D[None] * gain[:, None, :]
+        BKDg = BK @ Dg
+        Acl = np.zeros((rows, n + k, n + k))
+        Acl[:, :n, :n] = A
+        Acl[:, :n, n:] = Bg @ CK
+        Acl[:, n:, :n] = BK @ C
+        Acl[:, n:, n:] = AK + BKDg @ CK
+        F = np.zeros((rows, n + k, self.Fw.shape[1] + self.Fv.shape[1]))
+        F[:, :n, :self.Fw.shape[1]] = self.Fw
+        F[:, n:, self.Fw.shape[1]:] = BK @ self.Fv
+        H = np.zeros((rows, self.Hq.shape[0] + self.Hr.shape[0], n + k))
+        H[:, :self.Hq.shape[0], :n] = self.Hq
+        H[:, self.Hq.shape[0]:, n:] = self.Hr @ CK
+        noisy = bool(np.any(var != 0))
+        b = c = None
+        if noisy:
+            b = np.concatenate([np.broadcast_to(B, (rows, n, m)), BK @ D], axis=1)
+            c = np.concatenate([np.zeros((rows, n, m)), CK.swapaxes(1, 2)], axis=1)
+        sol = solve_stein_pair(Acl, F, H, b, c, var if noisy else None)
+        # Everything below reads a few rows or columns of X, Y and Y Acl X from the factored
+        # solution (X = L Xt L^H, Y = R^H Yt R, Y Acl X = R^H core L^H): O(n^2) per policy.
+        L, Rm, Xt, Yt = sol.L, sol.R, sol.Xt, sol.Yt
+        HL = H @ L
+        cost = np.sum((HL @ Xt) * HL.conj(), axis=(1, 2)).real
+        if not gradient:
+            return cost, None, sol.stable
+        Lp, Lc = L[:, :n, :], L[:, n:, :]  # plant and controller rows of L
+        Rp, Rc = _h(Rm[:, :, :n]), _h(Rm[:, :, n:])  # ... and of R^H
+        core_Lc = sol.core @ _h(Lc)
+        G12 = 2.0 * (Rp @ core_Lc).real
+        G21 = 2.0 * (Rc @ sol.core @ _h(Lp)).real
+        G22 = 2.0 * (Rc @ core_Lc).real
+        X22 = (Lc @ Xt @ _h(Lc)).real
+        Y22 = (Rc @ Yt @ _h(Rc)).real
+        gAK = G22
+        gBK = G21 @ C.T + G22 @ (Dg @ CK).swapaxes(1, 2) + 2.0 * Y22 @ BK @ self.V
+        gCK = Bg.swapaxes(1, 2) @ G12 + BKDg.swapaxes(1, 2) @ G22 + 2.0 * self.R @ CK @ X22
+        if noisy:
+            Lc_b, Rb = _h(L) @ c, Rm @ b  # c_i, b_i in the coordinates of Xt, Yt
+            y = np.einsum("bki,bkl,bli->bi", Lc_b.conj(), Xt, Lc_b).real  # c_i' X c_i
+            z = np.einsum("bki,bkl,bli->bi", Rb.conj(), Yt, Rb).real  # b_i' Y b_i
+            Xc = (Lc @ Xt @ Lc_b).real  # controller rows of X c_i
+            Yb = (Rc @ Yt @ Rb).real  # controller rows of Y b_i
+            gBK = gBK + (Yb * (2.0 * var * y)[:, None, :]) @ D.T
+            gCK = gCK + (2.0 * var * z)[:, :, None] * Xc.swapaxes(1, 2)
+        flat = np.concatenate([gAK.reshape(rows, -1), gBK.reshape(rows, -1), gCK.reshape(rows, -1)], axis=1)
+        return cost, flat @ self.basis, sol.stable
 
 
 _ORACLES: dict[tuple[Any, ...], PolicyOracle] = {}
@@ -249,13 +432,23 @@ def cached_oracle(problem: Any, parametrisation: Parametrisation) -> PolicyOracl
 
 
 def _positive_definite(Z: np.ndarray) -> np.ndarray:
-    """Row-wise test that symmetric ``Z`` (N, n, n) is positive definite (finite, min eigenvalue > 0)."""
+    """Row-wise Stein certificate: ``Z - I/2`` positive definite (so ``Z > 0``).
+
+    ``Z = T(Z) + I`` with a positive operator ``T``, so a stable loop has ``Z >= I``; conversely a
+    positive definite solution proves (mean-square) stability. One batched Cholesky factorisation
+    decides the usual all-stable batch; a batch with a failure takes eigenvalues per row.
+    """
     ok = np.all(np.isfinite(Z), axis=(1, 2))
+    shifted = 0.5 * (Z + np.swapaxes(Z, 1, 2)) - 0.5 * np.eye(Z.shape[1])
+    if ok.all():
+        try:
+            np.linalg.cholesky(shifted)
+            return ok
+        except np.linalg.LinAlgError:
+            pass
     out = np.zeros(Z.shape[0], dtype=bool)
     if ok.any():
-        Zs = Z[ok]
-        eig = np.linalg.eigvalsh(0.5 * (Zs + np.swapaxes(Zs, 1, 2)))
-        out[ok] = eig[:, 0] > 1e-12 * np.maximum(1.0, eig[:, -1])
+        out[ok] = np.linalg.eigvalsh(shifted[ok])[:, 0] > 0.0
     return out
 
 
@@ -307,6 +500,11 @@ def adjoint_gradient(problem: Any, par: Parametrisation, theta: np.ndarray, gain
         dM = _blkdiag(np.zeros((n, n)), dCK.T @ problem.R @ CK + CK.T @ problem.R @ dCK)
         grad[i] = np.trace(Y @ dW) + np.trace(X @ dM) + 2.0 * np.trace(Y @ dAcl @ X @ Acl.T)
     return J, grad
+
+
+def _h(M: np.ndarray) -> np.ndarray:
+    """Conjugate transpose of the last two axes."""
+    return M.conj().swapaxes(-1, -2)
 
 
 def _blkdiag(a: np.ndarray, b: np.ndarray) -> np.ndarray:
