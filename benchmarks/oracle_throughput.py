@@ -23,7 +23,9 @@ Closed loops (policies uniform in a box, stabilising draws only):
   radius 0.9 (seeded), ``Q = W = I``, ``R = V = 1``, and a companion-form policy of order 2 with
   every parameter uniform in ``[-0.1, 0.1]``.
 
-The oracle's first call (building and compiling) is excluded from its rate. The fitted growth
+Both solvers are timed up to order 8 (``dense`` compiles up to there), ``eigen`` beyond; ``*``
+marks the one ``PolicyOracle`` picks by default. The oracle's first call (building and compiling)
+is excluded from its rate. The fitted growth
 exponent is the least-squares slope of log(seconds per policy) against log(order) for the
 ``eigen`` solver at orders >= 12.
 
@@ -42,11 +44,13 @@ import numpy as np
 import scipy.linalg
 
 import problems
-from bench.toolkit.oracle import DENSE_MAX_ORDER, PolicyOracle, closed_loop_data
+from bench.toolkit.oracle import PolicyOracle, closed_loop_data
 from bench.toolkit.policies import Parametrisation, make
 from methods.rl_search import RlSearch
 
 SEED_PROBLEMS = {4: "doyle", 7: "flexible"}
+# Both solvers are timed up to this closed-loop order (the dense one compiles up to 8 by default).
+DENSE_COMPARED_UP_TO = 8
 
 
 def random_problem(n_cl: int, order: int, seed: int = 0) -> problems.Problem:
@@ -143,7 +147,7 @@ def measure(n_cl: int, batch: int, base_count: int, repeat: int, seed: int = 0) 
         base_times.append(t)
     base_rate = base_count / statistics.median(base_times)
     rows = []
-    for solver in ("dense", "eigen") if n_cl <= DENSE_MAX_ORDER else ("eigen",):
+    for solver in ("dense", "eigen") if n_cl <= DENSE_COMPARED_UP_TO else ("eigen",):
         t0 = time.perf_counter()
         oracle = PolicyOracle(p, par, solver=solver)
         build = time.perf_counter() - t0

@@ -96,3 +96,27 @@ def test_bad_input_names_the_field():
                          -np.ones((2, 1)))
     with pytest.raises(InvalidDataError, match="b, c"):
         solve_stein_pair(A, np.ones((2, 3, 1)), np.ones((2, 1, 3)), s=np.ones((2, 1)))
+
+
+def _two_parallel_eigenvectors(rng, n, t):
+    """A Schur matrix whose first two eigenvectors differ by ``t`` (kappa(V) ~ 4 / t)."""
+    U = np.linalg.qr(rng.standard_normal((n, n)))[0]
+    S = U.copy()
+    S[:, 1] = S[:, 0] + t * S[:, 1]
+    lam = rng.uniform(-0.9, 0.85, n)
+    lam[1] = lam[0] + t
+    return S @ np.diag(lam) @ np.linalg.inv(S)
+
+
+@pytest.mark.parametrize("t, eigen_route", [(1e-3, True), (1e-5, False)])
+def test_condition_limit_keeps_the_eigen_route_accurate(t, eigen_route):
+    rng = np.random.default_rng(5)
+    n = 8
+    A = np.stack([_two_parallel_eigenvectors(rng, n, t) for _ in range(10)])
+    F, H = rng.standard_normal((10, n, 2)), rng.standard_normal((10, 2, n))
+    sol = solve_stein_pair(A, F, H)
+    assert np.all(sol.fallback != eigen_route) and sol.stable.all()
+    for i in range(10):
+        X = np.linalg.solve(np.eye(n * n) - np.kron(A[i], A[i]), (F[i] @ F[i].T).ravel()).reshape(n, n)
+        # kappa ~ 4e3 on the eigen route (measured error ~1e-10) and the fallback beyond the limit.
+        assert _rel(sol.X[i], X) < 1e-9

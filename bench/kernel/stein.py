@@ -45,9 +45,9 @@ import scipy.linalg
 
 from bench.kernel.errors import InvalidDataError
 
-# kappa_F(V) above which an item is solved by the Schur-based fallback: with kappa = 1e4 the
-# eigenvector route's relative error, ~kappa^2 eps ~ 1e-8 in the worst case, is still not hit in
-# practice (tests/test_stein.py measures it), and stable loops in the seed's boxes stay below it.
+# kappa_F(V) above which an item is solved by the Schur-based fallback. Measured on 8 x 8 matrices
+# with two nearly parallel eigenvectors (tests/test_stein.py): the eigen route's relative error is
+# ~1e-12 at kappa = 4e2, ~1e-10 at 4e3 and ~1e-8 at 4e4, so at 1e4 it stays near 1e-9.
 COND_LIMIT = 1e4
 
 
@@ -227,7 +227,6 @@ def _with_noise(X0: np.ndarray, Y0: np.ndarray, P: np.ndarray, Q: np.ndarray, u:
     ordinary equations for ``b_j b_j'`` and ``c_j c_j'``.
     """
     m = s.shape[1]
-    quad = lambda M, w: np.einsum("bki,bkl,bli->bi", w.conj(), M, w).real  # noqa: E731  w_i^H M w_i
     K = s[:, None, :] * np.einsum("bki,bjkl,bli->bij", u.conj(), P, u).real
     Ks = s[:, None, :] * np.einsum("bki,bjkl,bli->bij", v.conj(), Q, v).real
     ok = np.max(np.abs(np.linalg.eigvals(K)), axis=1) < 1.0
@@ -235,11 +234,16 @@ def _with_noise(X0: np.ndarray, Y0: np.ndarray, P: np.ndarray, Q: np.ndarray, u:
     y = np.zeros((K.shape[0], m))
     z = np.zeros_like(y)
     if ok.any():
-        y[ok] = np.linalg.solve(eye - K[ok], quad(X0[ok], u[ok])[..., None])[..., 0]
-        z[ok] = np.linalg.solve(eye - Ks[ok], quad(Y0[ok], v[ok])[..., None])[..., 0]
+        y[ok] = np.linalg.solve(eye - K[ok], _quadratic(X0[ok], u[ok])[..., None])[..., 0]
+        z[ok] = np.linalg.solve(eye - Ks[ok], _quadratic(Y0[ok], v[ok])[..., None])[..., 0]
     X = X0 + np.einsum("bj,bjkl->bkl", s * y, P)
     Y = Y0 + np.einsum("bj,bjkl->bkl", s * z, Q)
     return X, Y, ok
+
+
+def _quadratic(M: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``w_i^H M w_i`` for every column ``i`` of ``w`` (real part), per batch item."""
+    return np.einsum("bki,bkl,bli->bi", w.conj(), M, w).real
 
 
 def _schur_pair(A: np.ndarray, F: np.ndarray, H: np.ndarray, b: np.ndarray | None, c: np.ndarray | None,

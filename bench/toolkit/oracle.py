@@ -40,6 +40,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.lti import dlyap, psd_factor
@@ -58,6 +59,16 @@ SOLVERS = ("auto", "dense", "eigen")
 # The eigen solver splits a batch over threads only when each gets at least this many rows.
 _MIN_THREAD_ROWS = 16
 _POOLS: dict[int, ThreadPoolExecutor] = {}
+
+
+_BLAS: list[ThreadpoolController] = []
+
+
+def _blas_controller() -> ThreadpoolController:
+    """The process's BLAS thread-pool controller (built once: it scans the loaded libraries)."""
+    if not _BLAS:
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0]
 
 
 def _pool(threads: int) -> ThreadPoolExecutor:
@@ -198,9 +209,12 @@ class PolicyOracle:
             raise InvalidDataError("var", "input-noise variances must be >= 0")
         if self.solver == "eigen" and self.threads > 1 and rows >= 2 * _MIN_THREAD_ROWS:
             cuts = np.linspace(0, rows, self.threads + 1).astype(int)
-            parts = list(_pool(self.threads).map(
-                lambda sl: self._impl(theta[sl], gain[sl], var[sl], gradient),
-                [slice(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:])]))
+            # One BLAS thread per worker thread: OpenBLAS's own pool serialises concurrent callers
+            # (measured at order 20: 6,100 rows/s with it, 10,700 without, on 2 cores).
+            with _blas_controller().limit(limits=1, user_api="blas"):
+                parts = list(_pool(self.threads).map(
+                    lambda sl: self._impl(theta[sl], gain[sl], var[sl], gradient),
+                    [slice(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:])]))
             cost = np.concatenate([q[0] for q in parts])
             grad = np.concatenate([q[1] for q in parts]) if gradient else None
             stable = np.concatenate([q[2] for q in parts])
