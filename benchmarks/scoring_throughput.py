@@ -1,18 +1,35 @@
-"""Scoring throughput: controllers per second through `bench.score`, against a plain baseline.
+"""Scoring throughput: seconds per controller through `bench.score` from closed-loop order 4 to 1000.
+
+Cases, by closed-loop order ``n``:
+
+- ``4``: Doyle's example with second-order companion-form controllers within 0.2% of the seed's
+  theta_LQG (only stabilising draws kept);
+- ``7``: the flexible system with third-order canonical-form controllers drawn from the seed's
+  search box (stabilising draws only);
+- any other multiple of 4: the spring chain of ``n/4`` masses (`problems.spring_chain`, plant order
+  ``n/2``, modal damping 0.02) with its LQG controller (order ``n/2``), first as designed, then with
+  every entry of both gains ``K``, ``L`` perturbed by 1% (stabilising draws only).
 
 The baseline is what one would write by hand per controller with python-control and scipy:
-``control.feedback`` for the closed loop, ``scipy.linalg.solve_discrete_lyapunov`` for the cost,
-``control.disk_margins`` on a 1000-point grid and ``control.stability_margins``. It is approximate
-(gridded margins); `bench.score` is exact. Both run here, in the same process, on the same controllers.
+``control.feedback`` and its poles for stability, ``scipy.linalg.solve_discrete_lyapunov`` for the
+cost and ``control.disk_margins`` on a 1000-point grid for ``alpha``. It is approximate (a gridded
+margin can only be larger than the exact one); `bench.score` also computes the classical margins
+exactly. Both run in this process on the same controllers; the script prints the largest relative
+cost difference and ``(grid alpha - exact alpha) / exact alpha``, and whether the exact ``alpha``
+is never above the gridded one.
 
-Run: ``python benchmarks/scoring_throughput.py [--count N]``
+Run: ``python benchmarks/scoring_throughput.py [--orders 4 7 20 100 500 1000] [--count N]
+[--baseline-max-order N] [--json]``
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import time
-import warnings
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import control
 import numpy as np
@@ -21,11 +38,51 @@ import scipy.linalg
 import bench
 import problems
 from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.scoring import closed_loop
+from problems.spring_chain import spring_chain
+
+DEFAULT_ORDERS = (4, 7, 20, 100, 500, 1000)
 
 
-def doyle_controllers(count: int, rng: np.random.Generator) -> list[bench.Controller]:
+@dataclass
+class Case:
+    """One closed-loop order: the problem, its controllers and how long building them took."""
+
+    label: str
+    problem: problems.Problem
+    controllers: list[bench.Controller]
+    problem_s: float
+    lqg_s: float
+
+
+@dataclass
+class Row:
+    """The measurements of one case (baseline fields ``None`` where the baseline was skipped)."""
+
+    n_cl: int
+    case: str
+    controllers: int
+    problem_s: float
+    lqg_s: float
+    score_s: float
+    baseline_s: float | None
+    ratio: float | None
+    max_cost_rel_diff: float | None
+    max_alpha_rel_diff: float | None
+    alpha_never_above_grid: bool | None
+
+
+def default_count(n_cl: int) -> int:
+    """Controllers per order: 200 for the small loops, down to 2 at order 1000."""
+    return max(2, min(200, 2000 // n_cl))
+
+
+def doyle_case(count: int, rng: np.random.Generator) -> Case:
     """Second-order companion-form controllers near theta_LQG (closed loop n = 4)."""
     p = problems.get("doyle")
+    t0 = time.perf_counter()
+    lqg_solution(p)
+    lqg_s = time.perf_counter() - t0
     base = np.array(p.reference["theta_lqg"])
     out = []
     while len(out) < count:
@@ -33,12 +90,15 @@ def doyle_controllers(count: int, rng: np.random.Generator) -> list[bench.Contro
         K = bench.Controller(AK=[[0, t[0]], [1, t[1]]], BK=[[1], [0]], CK=[[t[2], t[3]]], dt=p.Ts)
         if bench.exact_cost(p, K) < np.inf:
             out.append(K)
-    return out
+    return Case("doyle", p, out, 0.0, lqg_s)
 
 
-def flexible_controllers(count: int, rng: np.random.Generator) -> list[bench.Controller]:
+def flexible_case(count: int, rng: np.random.Generator) -> Case:
     """Third-order canonical-form controllers from the seed's search box (closed loop n = 7)."""
     p = problems.get("flexible")
+    t0 = time.perf_counter()
+    lqg_solution(p)
+    lqg_s = time.perf_counter() - t0
     lo, hi = np.array(p.reference["theta_lower"]), np.array(p.reference["theta_upper"])
     out = []
     while len(out) < count:
@@ -46,11 +106,39 @@ def flexible_controllers(count: int, rng: np.random.Generator) -> list[bench.Con
         K = bench.Controller(AK=[[0, 1, 0], [0, 0, 1], t[:3]], BK=[[0], [0], [1]], CK=[t[3:]], dt=p.Ts)
         if bench.exact_cost(p, K) < np.inf:
             out.append(K)
-    return out
+    return Case("flexible", p, out, 0.0, lqg_s)
+
+
+def chain_case(n_cl: int, count: int, rng: np.random.Generator) -> Case:
+    """The spring chain of ``n_cl / 4`` masses with its LQG controller and 1% perturbations of it."""
+    t0 = time.perf_counter()
+    p = spring_chain(n_cl // 4)
+    t1 = time.perf_counter()
+    sol = lqg_solution(p)
+    t2 = time.perf_counter()
+    out = [sol.controller]
+    while len(out) < count:
+        K = sol.K * (1 + 0.01 * rng.standard_normal(sol.K.shape))
+        L = sol.L * (1 + 0.01 * rng.standard_normal(sol.L.shape))
+        ctrl = bench.Controller(AK=p.A - p.B @ K - L @ p.C, BK=L, CK=-K, dt=p.Ts)
+        if closed_loop(p, ctrl).spectral_radius() < 1.0:
+            out.append(ctrl)
+    return Case(f"spring chain, {n_cl // 4} masses", p, out, t1 - t0, t2 - t1)
+
+
+def make_case(n_cl: int, count: int, rng: np.random.Generator) -> Case:
+    """The case of closed-loop order ``n_cl`` (4: Doyle, 7: flexible, a multiple of 4: spring chain)."""
+    if n_cl == 4:
+        return doyle_case(count, rng)
+    if n_cl == 7:
+        return flexible_case(count, rng)
+    if n_cl % 4 or n_cl < 8:
+        raise SystemExit(f"--orders: {n_cl} is neither 4, 7 nor a multiple of 4 from 8 up")
+    return chain_case(n_cl, count, rng)
 
 
 def baseline_score(p: problems.Problem, K: bench.Controller, omega: np.ndarray) -> tuple[float, float]:
-    """Per-controller scoring by hand with python-control and scipy (gridded margins)."""
+    """Per-controller scoring by hand with python-control and scipy: exact cost, gridded ``alpha``."""
     P = p.plant()
     Kss = K.to_statespace()
     cl = control.feedback(P, Kss, sign=+1)  # u = K y: positive feedback
@@ -63,41 +151,68 @@ def baseline_score(p: problems.Problem, K: bench.Controller, omega: np.ndarray) 
     X = scipy.linalg.solve_discrete_lyapunov(Acl, Bn @ Wn @ Bn.T)
     Cu = np.hstack([K.DK @ p.C, K.CK])
     cost = np.trace(p.Q @ X[:n, :n]) + np.trace(p.R @ Cu @ X @ Cu.T)
-    L = -Kss * P
-    alpha = control.disk_margins(L, omega, skew=0.0)[0]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        control.stability_margins(L)
+    alpha = control.disk_margins(-Kss * P, omega, skew=0.0)[0]
     return float(cost), float(alpha)
 
 
-def measure(name: str, controllers: list[bench.Controller]) -> None:
-    p = problems.get(name)
+def measure(n_cl: int, case: Case, with_baseline: bool) -> Row:
+    """Time `bench.score` (and the baseline) over the case's controllers."""
+    p, controllers = case.problem, case.controllers
     omega = np.linspace(1e-4, np.pi / p.Ts, 1000)
-    bench.score(p, controllers[0])
-    baseline_score(p, controllers[0], omega)
+    if n_cl <= 100:  # warm caches and imports outside the timing; large cases are timed cold
+        bench.score(p, controllers[0])
+        if with_baseline:
+            baseline_score(p, controllers[0], omega)
     t0 = time.perf_counter()
     ours = [bench.score(p, K) for K in controllers]
-    t_ours = time.perf_counter() - t0
+    score_s = (time.perf_counter() - t0) / len(controllers)
+    row = Row(n_cl, case.label, len(controllers), case.problem_s, case.lqg_s, score_s, None, None, None, None, None)
+    if not with_baseline:
+        return row
     t0 = time.perf_counter()
     base = [baseline_score(p, K, omega) for K in controllers]
-    t_base = time.perf_counter() - t0
-    worst_cost = max(abs(s.cost - c) / c for s, (c, _) in zip(ours, base))
-    n_cl = p.n_states + controllers[0].order
-    print(f"{name:9s} n={n_cl}: bench.score {len(controllers) / t_ours:8.1f} ctrl/s | baseline "
-          f"{len(controllers) / t_base:7.1f} ctrl/s | ratio {t_base / t_ours:5.1f}x | "
-          f"max cost rel. diff {worst_cost:.1e} | exact alpha <= gridded alpha: "
-          f"{all(s.alpha <= a * (1 + 1e-9) for s, (_, a) in zip(ours, base))}")
+    row.baseline_s = (time.perf_counter() - t0) / len(controllers)
+    row.ratio = row.baseline_s / score_s
+    row.max_cost_rel_diff = max(abs(s.cost - c) / c for s, (c, _) in zip(ours, base))
+    row.max_alpha_rel_diff = max((a - s.alpha) / s.alpha for s, (_, a) in zip(ours, base))
+    row.alpha_never_above_grid = all(s.alpha <= a * (1 + 1e-9) for s, (_, a) in zip(ours, base))
+    return row
+
+
+def _fmt(x: Any, spec: str) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
+
+
+def print_row(row: Row, baseline_max: int) -> None:
+    """One human-readable line per order."""
+    base = (f"baseline {_fmt(row.baseline_s, '.3g')} s | ratio {_fmt(row.ratio, '.1f')}x | "
+            f"cost rel. diff {_fmt(row.max_cost_rel_diff, '.1e')} | grid alpha above exact by at most "
+            f"{_fmt(row.max_alpha_rel_diff, '.1e')} | exact alpha <= grid alpha: {row.alpha_never_above_grid}"
+            if row.baseline_s is not None else f"baseline skipped (order above --baseline-max-order {baseline_max})")
+    print(f"n_cl={row.n_cl:5d} {row.case} ({row.controllers} controllers; problem {row.problem_s:.2f} s, "
+          f"LQG {row.lqg_s:.2f} s): bench.score {row.score_s:.3g} s/controller | {base}", flush=True)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--count", type=int, default=200, help="controllers per problem")
+    parser.add_argument("--orders", type=int, nargs="+", default=list(DEFAULT_ORDERS),
+                        help="closed-loop orders: 4 (Doyle), 7 (flexible), multiples of 4 (spring chain)")
+    parser.add_argument("--count", type=int, default=None,
+                        help="controllers per order (default: 200 for small loops, 2000/n, at least 2)")
+    parser.add_argument("--baseline-max-order", type=int, default=1000,
+                        help="skip the python-control/scipy baseline above this order")
+    parser.add_argument("--json", action="store_true", help="print one JSON array instead of lines")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
-    lqg_solution(problems.get("doyle"))
-    measure("doyle", doyle_controllers(args.count, rng))
-    measure("flexible", flexible_controllers(args.count, rng))
+    rows = []
+    for n_cl in args.orders:
+        case = make_case(n_cl, args.count or default_count(n_cl), rng)
+        row = measure(n_cl, case, n_cl <= args.baseline_max_order)
+        rows.append(row)
+        if not args.json:
+            print_row(row, args.baseline_max_order)
+    if args.json:
+        print(json.dumps([asdict(r) for r in rows], indent=1))
 
 
 if __name__ == "__main__":

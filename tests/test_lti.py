@@ -5,11 +5,16 @@ import pytest
 import scipy.linalg
 
 from bench.kernel.lti import (
+    SchurForm,
     bilinear_to_continuous,
     dlyap,
     dlyap_batch,
+    dlyap_schur,
     freqresp,
     hinf_norm,
+    resolvent,
+    schur_system,
+    shifted_solve,
 )
 
 
@@ -82,3 +87,74 @@ def test_hinf_norm_reports_the_peak_frequency():
     res = hinf_norm(A, np.array([[0.0], [wn**2]]), np.array([[1.0, 0.0]]), np.zeros((1, 1)))
     assert res.frequency == pytest.approx(wn * np.sqrt(1 - 2 * zeta**2), rel=1e-6)
     assert res.value == pytest.approx(1 / (2 * zeta * np.sqrt(1 - zeta**2)), rel=1e-9)
+
+
+# ------------------------------------------------------------------ Schur-form machinery at larger orders
+@pytest.mark.parametrize("n,points", [(7, 3), (150, 40), (150, 1)])
+def test_shifted_solves_match_dense_solves(n, points):
+    # n = 150 crosses the block size of the blocked back substitution; 3 and 1 points on small n take
+    # the pointwise path of `resolvent`. Each point against numpy's dense solve of (p I - T) x = r.
+    rng = np.random.default_rng(n + points)
+    form = SchurForm(_random_stable(rng, n, 1, 1, True)[0], 1.0)
+    T = form.T
+    assert np.allclose(np.tril(T, -1), 0) and np.allclose(form.Z @ T @ form.Z.conj().T, form.A)
+    p = np.exp(1j * np.linspace(0.1, 3.0, points))
+    R = rng.standard_normal((n, 2)) + 0j
+    for X in (shifted_solve(T, p, R), resolvent(form, p, R)):
+        for k in range(points):
+            ref = np.linalg.solve(p[k] * np.eye(n) - T, R)
+            np.testing.assert_allclose(X[:, k, :], ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
+
+
+def test_freqresp_of_a_larger_system_in_chunks_matches_dense_solves():
+    rng = np.random.default_rng(3)
+    A, B, C, D = _random_stable(rng, 90, 2, 3, True)
+    z = np.exp(1j * np.linspace(0.0, np.pi, 600))  # more points than one chunk
+    G = freqresp(A, B, C, D, z)
+    for k in (0, 255, 256, 599):
+        ref = C @ np.linalg.solve(z[k] * np.eye(90) - A, B) + D
+        np.testing.assert_allclose(G[k], ref, rtol=1e-9, atol=1e-11 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("n", [6, 150])
+def test_dlyap_through_the_schur_form_matches_scipy(n):
+    # n = 6: the Kronecker solve; n = 150: the recursive blocked solver on the quasi-triangular
+    # bilinear image of the real Schur form (2x2 blocks are never split).
+    rng = np.random.default_rng(n)
+    A = _random_stable(rng, n, 1, 1, True)[0]
+    F = rng.standard_normal((n, 3))
+    W = F @ F.T
+    X = dlyap_schur(SchurForm(A, 1.0), W)
+    ref = scipy.linalg.solve_discrete_lyapunov(A, W)
+    np.testing.assert_allclose(X, ref, rtol=1e-9, atol=1e-10 * np.abs(ref).max())
+    assert np.abs(A @ X @ A.T + W - X).max() <= 1e-11 * np.abs(X).max()
+
+
+def test_schur_system_channels_scalings_and_feedthrough_are_those_of_the_matrices():
+    rng = np.random.default_rng(4)
+    A, B, C, D = _random_stable(rng, 12, 3, 3, True)
+    form = SchurForm(A, 0.1)
+    S = schur_system(form, B, C, D)
+    d = np.array([1.0, 2.0, 0.5])
+    w = np.array([0.0, 0.3, 2.0, np.inf])
+    cases = [(S.channel(1), (B[:, [1]], C[[1], :], D[[1]][:, [1]])),
+             (S.scaled(d), (B / d, d[:, None] * C, d[:, None] * D / d)),
+             (S.with_feedthrough(D - 0.5 * np.eye(3)), (B, C, D - 0.5 * np.eye(3)))]
+    for derived, (Bx, Cx, Dx) in cases:
+        fresh = schur_system(form, Bx, Cx, Dx)
+        np.testing.assert_allclose(derived.response(w), fresh.response(w), rtol=1e-12, atol=1e-12)
+        for got, ref in zip(derived.continuous, bilinear_to_continuous(A, Bx, Cx, Dx)):
+            np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_response_slope_matches_finite_differences(discrete):
+    rng = np.random.default_rng(5)
+    A, B, C, D = _random_stable(rng, 10, 1, 1, discrete)
+    S = schur_system(SchurForm(A, 0.1 if discrete else None), B, C, D)
+    w = np.array([0.05, 0.7, 3.0])
+    G, dG = S.response_slope(w)
+    h = 1e-6 * w
+    fd = (S.response(w + h) - S.response(w - h)) / (2 * h)[:, None, None]
+    np.testing.assert_allclose(G, S.response(w), rtol=1e-12)
+    np.testing.assert_allclose(dG, fd, rtol=1e-6)

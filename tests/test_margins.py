@@ -3,9 +3,10 @@
 import control
 import numpy as np
 import pytest
+import scipy.linalg
 
 import bench
-from bench.kernel.margins import disk_gain_range, disk_phase_margin_deg
+from bench.kernel.margins import _zeros, classical_margins_from_sensitivity, disk_gain_range, disk_phase_margin_deg
 
 LOOPS = {
     "first-order": control.tf([1], [1, 1]),
@@ -55,3 +56,33 @@ def test_disk_guarantees_match_the_disk_definition(alpha, skew):
     assert hi == pytest.approx(f[0].real, rel=1e-12)
     on_circle = np.argmin(abs(abs(f) - 1))
     assert disk_phase_margin_deg(alpha, skew) == pytest.approx(abs(np.degrees(np.angle(f[on_circle]))), abs=1e-3)
+
+
+def test_classical_margins_of_a_relative_degree_two_loop():
+    # L = 2/(s(s+1)): S - S(inf) has relative degree 2, so the phase crossovers take the QZ fallback.
+    # |L(jw)| = 1 at w^2 = (sqrt(17) - 1)/2; the phase margin is 90 - atan(w) degrees; L is never
+    # real and negative at a finite w > 0, and L(0) = inf (integrator): no gain limit either way.
+    S = control.ss(control.feedback(control.tf([1], [1]), control.tf([2], [1, 1, 0])))
+    cm = classical_margins_from_sensitivity(S.A, S.B, S.C, S.D, None)
+    w = np.sqrt((np.sqrt(17.0) - 1.0) / 2.0)
+    assert cm.phase_deg == pytest.approx(90.0 - np.degrees(np.arctan(w)), rel=1e-9)
+    assert cm.freq_phase == pytest.approx(w, rel=1e-9)
+    assert cm.gain_low == 0.0 and cm.gain_high == np.inf
+
+
+@pytest.mark.parametrize("d", [0.7, 0.0])
+def test_zeros_by_ordinary_eigenvalues_match_the_rosenbrock_pencil(d):
+    # d != 0: eig(A - b c / d); d = 0 (c b != 0): the zero dynamics eig((I - b c / (c b)) A) plus one 0.
+    rng = np.random.default_rng(7)
+    n = 9
+    A, b, c = rng.standard_normal((n, n)), rng.standard_normal((n, 1)), rng.standard_normal((1, n))
+    E = np.zeros((n + 1, n + 1))
+    E[:n, :n] = np.eye(n)
+    ref = scipy.linalg.eigvals(np.block([[A, b], [c, np.array([[d]])]]), E)
+    ref = ref[np.isfinite(ref)]
+    got = _zeros(A, b, c, d)
+    if d == 0.0:
+        got = np.delete(got, np.argmin(np.abs(got)))
+    assert got.size == ref.size == (n if d else n - 1)
+    distance = np.abs(got[:, None] - ref[None, :])
+    assert distance.min(axis=0).max() < 1e-8 and distance.min(axis=1).max() < 1e-8

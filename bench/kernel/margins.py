@@ -4,8 +4,10 @@ Conventions (python-control's): the loop broken at the plant input is ``L = -K P
 negative feedback, ``S = (I + L)^-1``. The disk margin for skew ``sigma`` is
 ``alpha = 1 / ||S + (sigma - 1)/2 I||_inf`` (``sigma = 0``: symmetric, ``||S - I/2||``), the
 seed's ``m_d = (2 + alpha) / (2 - alpha)`` and the disk phase margin ``2 atan(alpha / 2)``.
-Norms are exact (`bench.kernel.lti.hinf_norm`), so a reported ``alpha`` never exceeds the true one by
-more than the norm's ``1e-10`` relative certificate.
+Norms are exact (`bench.kernel.lti.hinf_norm_of`): the norm ``g`` comes with the certificate
+``g <= ||S + (sigma-1)/2 I||_inf <= g (1 + 2 tol)``, ``tol = 1e-10``, so a reported ``alpha = 1/g``
+never exceeds the true one, nor any gridded value, by more than ``2e-10`` relative. Every computation on one closed loop shares one Schur form of its state matrix
+(`bench.kernel.lti.SchurSystem`).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from bench.kernel.lti import bilinear_to_continuous, freqresp, hinf_norm
+from bench.kernel.lti import SchurForm, SchurSystem, eigenvalues, hinf_norm_of, schur_system
 
 
 @dataclass(frozen=True)
@@ -91,8 +93,13 @@ def disk_phase_margin_deg(alpha: float, skew: float = 0.0) -> float:
 def sensitivity_disk_margin(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
                             dt: float | None, skew: float = 0.0) -> DiskMargin:
     """Disk margin from a stable realisation of the sensitivity ``S`` (square)."""
-    shift = 0.5 * (skew - 1.0) * np.eye(D.shape[0])
-    norm = hinf_norm(A, B, C, D + shift, dt)
+    return sensitivity_margin(schur_system(SchurForm(A, dt), B, C, D), skew)
+
+
+def sensitivity_margin(S: SchurSystem, skew: float = 0.0) -> DiskMargin:
+    """Disk margin ``1/||S + (sigma-1)/2 I||_inf`` of a stable sensitivity held as a `SchurSystem`."""
+    shift = 0.5 * (skew - 1.0) * np.eye(S.D.shape[0])
+    norm = hinf_norm_of(S.with_feedthrough(S.D + shift))
     return DiskMargin(alpha=1.0 / norm.value if norm.value > 0 else np.inf, skew=skew,
                       frequency=float(norm.frequency))
 
@@ -106,16 +113,20 @@ def multiloop_disk_margin(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.nda
     every channel, so this ``alpha`` is a guaranteed lower bound on the multiloop disk margin (and
     at least the unstructured ``1/||S + (sigma-1)/2 I||``).
     """
-    m = D.shape[0]
-    base = sensitivity_disk_margin(A, B, C, D, dt, skew)
+    return multiloop_margin(schur_system(SchurForm(A, dt), B, C, D), skew)
+
+
+def multiloop_margin(S: SchurSystem, skew: float = 0.0, base: DiskMargin | None = None) -> DiskMargin:
+    """`multiloop_disk_margin` of a sensitivity held as a `SchurSystem` (every scaling shares its
+    Schur form); ``base`` is its unstructured `sensitivity_margin` when already known."""
+    m = S.D.shape[0]
+    base = base if base is not None else sensitivity_margin(S, skew)
     if m == 1:
         return base
-    shift = 0.5 * (skew - 1.0) * np.eye(m)
+    shifted = S.with_feedthrough(S.D + 0.5 * (skew - 1.0) * np.eye(m))
 
     def scaled(logd: np.ndarray) -> float:
-        d = np.exp(np.concatenate([[0.0], logd]))
-        return hinf_norm(A, B * (1.0 / d)[None, :], d[:, None] * C, d[:, None] * (D + shift) / d[None, :], dt,
-                         tol=1e-8).value
+        return hinf_norm_of(shifted.scaled(np.exp(np.concatenate([[0.0], logd]))), tol=1e-8).value
 
     # sigma_max(e^L M e^-L) is convex in the log-scaling L (Safonov 1982), and so is its sup over
     # frequency: one dimension -> bounded Brent, more -> Nelder-Mead, both from d = 1.
@@ -130,8 +141,7 @@ def multiloop_disk_margin(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.nda
     if f_best >= 1.0 / base.alpha:
         return base
     # Re-certify the optimum with the tight tolerance so the bound is exact for that scaling.
-    d = np.exp(np.concatenate([[0.0], x_best]))
-    norm = hinf_norm(A, B * (1.0 / d)[None, :], d[:, None] * C, d[:, None] * (D + shift) / d[None, :], dt)
+    norm = hinf_norm_of(shifted.scaled(np.exp(np.concatenate([[0.0], x_best]))))
     return DiskMargin(alpha=1.0 / norm.value, skew=skew, frequency=norm.frequency)
 
 
@@ -158,74 +168,130 @@ def classical_margins_from_sensitivity(A: np.ndarray, B: np.ndarray, C: np.ndarr
     """Gain and phase margins of the SISO loop ``L = 1/S - 1`` given a realisation of ``S``.
 
     ``S`` here is the sensitivity at one loop-breaking point with every other loop closed, so
-    ``L`` is the loop-at-a-time loop transfer there. Crossings are found exactly: gain crossovers
-    are the imaginary-axis eigenvalues of the Hamiltonian of ``L`` at level 1, phase crossovers
-    the imaginary-axis zeros of ``L(s) - L(-s)``; discrete loops are mapped by the bilinear map.
+    ``L`` is the loop-at-a-time loop transfer there. See `classical_margins`.
     """
-    D = float(np.asarray(D).reshape(()))
-    A, B, C = np.atleast_2d(A), np.asarray(B).reshape(-1, 1), np.asarray(C).reshape(1, -1)
-    if dt is not None:
-        A, B, C, Dm = bilinear_to_continuous(A, B, C, np.array([[D]]))
-        D = float(Dm[0, 0])
-    # L = S^-1 - 1 = (A - B C / D, B / D, -C / D, 1/D - 1)
-    AL = A - B @ C / D
-    BL = B / D
-    CL = -C / D
-    DL = 1.0 / D - 1.0
-    n = AL.shape[0]
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    return classical_margins(schur_system(SchurForm(A, dt), B, C, np.asarray(D, dtype=float).reshape(1, 1)))
 
-    def L_at(w: np.ndarray) -> np.ndarray:
-        return freqresp(AL, BL, CL, np.array([[DL]]), 1j * np.atleast_1d(w))[:, 0, 0]
+
+def classical_margins(S: SchurSystem) -> ClassicalMargins:
+    """Gain and phase margins of the SISO loop ``L = 1/S - 1``, ``S`` a stable SISO `SchurSystem`.
+
+    Crossings are found exactly from ``S``'s continuous (bilinear) realisation ``(A, b, c, d)``.
+    Since ``L = (1 - S)/S``, ``L(jw)`` is real exactly where ``S(jw)`` is, and ``|L(jw)| = 1``
+    exactly where ``|1 - S| = |S|``, i.e. ``Re S(jw) = 1/2``. From
+    ``(jw I - A)^-1 = -(A + jw I)(A^2 + w^2 I)^-1`` and ``mu = -w^2``:
+
+    - ``Im S(jw) = w c (mu I - A^2)^-1 b``: phase crossovers are ``w = 0`` and the zeros on the
+      negative real axis of ``(A^2, b, c, 0)``;
+    - ``Re S(jw) - 1/2 = d - 1/2 + c A (mu I - A^2)^-1 b``: gain crossovers are the zeros on the
+      negative real axis of ``(A^2, b, c A, d - 1/2)``;
+
+    each the eigenvalues of one real n-by-n matrix (`_zeros`), where the equivalent imaginary-axis
+    zeros of ``S(s) -+ S(-s)`` would need 2n-by-2n ones. A candidate whose ``L`` fails the crossing
+    test (squaring costs accuracy at frequencies far below ``||A||``) is refined by Newton steps on
+    ``Im S`` or ``Re S - 1/2`` before it is judged.
+    """
+    Ac, b, c, d_mat = S.continuous
+    d = float(d_mat[0, 0])
+    A2 = Ac @ Ac
+    scale = max(1.0, float(np.max(np.abs(Ac)))) if Ac.size else 1.0
+    w_phase = np.concatenate([[0.0], _negative_axis_roots(_zeros(A2, b, c, 0.0), scale)])
+    w_gain = _negative_axis_roots(_zeros(A2, b, c @ Ac, d - 0.5), scale)
+    L_phase, w_phase = _crossing_values(S, w_phase, _is_phase_crossing, np.imag, 0.0)
+    L_gain, w_gain = _crossing_values(S, w_gain, _is_gain_crossing, np.real, 0.5)
+    with np.errstate(divide="ignore"):
+        DL = 1.0 / d - 1.0
 
     def to_rad_s(w: float) -> float:
-        if dt is None:
+        if S.dt is None:
             return w
-        return 2.0 * np.arctan(w) / dt if np.isfinite(w) else np.pi / dt
+        return 2.0 * np.arctan(w) / S.dt if np.isfinite(w) else np.pi / S.dt
 
-    # Phase crossovers: zeros of L(s) - L(-s) = CL (sI - AL)^-1 BL + CL (sI + AL)^-1 BL.
-    Ap = scipy.linalg.block_diag(AL, -AL)
-    Bp = np.vstack([BL, BL])
-    Cp = np.hstack([CL, CL])
-    big = np.block([[Ap, Bp], [Cp, np.zeros((1, 1))]])
-    Emat = scipy.linalg.block_diag(np.eye(2 * n), np.zeros((1, 1)))
-    zeros = scipy.linalg.eigvals(big, Emat)
-    zeros = zeros[np.isfinite(zeros)]
-    scale = max(1.0, np.max(np.abs(AL)) if n else 1.0)
-    w_phase = [abs(z.imag) for z in zeros if abs(z.real) < 1e-7 * max(scale, abs(z))]
-    w_phase = np.unique(np.concatenate([[0.0], np.asarray(w_phase, dtype=float)]))
-    Lw = L_at(w_phase)
-    lows, highs = [(0.0, np.nan)], [(np.inf, np.nan)]
-    cands = list(zip(Lw, w_phase)) + [(DL + 0j, np.inf)]
-    for val, w in cands:
-        if abs(val.imag) > 1e-6 * max(1.0, abs(val)) or val.real >= 0 or not np.isfinite(val.real):
-            continue
-        k = -1.0 / val.real
-        if k < 1e-12:  # |L| -> inf at a pole on the axis (e.g. an integrator): no lower limit
-            continue
-        (highs if k > 1.0 else lows).append((k, w))
-    k_low, w_low = max(lows, key=lambda t: t[0])
-    k_high, w_high = min(highs, key=lambda t: t[0])
+    # Phase crossovers where L is real and negative: the loop is unstable for the gain k = -1/L.
+    L_phase = np.append(L_phase, DL + 0j)
+    w_phase = np.append(w_phase, np.inf)
+    neg = _is_phase_crossing(L_phase) & (L_phase.real < 0)
+    with np.errstate(divide="ignore"):
+        k = -1.0 / L_phase.real
+    # |L| -> inf at a pole on the axis (e.g. an integrator) gives k -> 0: no lower limit.
+    low = neg & (k >= 1e-12) & (k <= 1.0)
+    high = neg & (k > 1.0)
+    k_low, w_low = (float(k[low].max()), float(w_phase[low][np.argmax(k[low])])) if low.any() else (0.0, np.nan)
+    k_high, w_high = (float(k[high].min()), float(w_phase[high][np.argmin(k[high])])) if high.any() else (np.inf, np.nan)
 
-    # Gain crossovers: Hamiltonian of L at gamma = 1 (|L(jw)| = 1).
+    # Gain crossovers: the phase distance from -1 is |angle(-L)|.
+    ok = _is_gain_crossing(L_gain)
     pm, w_pm = np.inf, np.nan
-    if abs(abs(DL) - 1.0) > 1e-12:
-        R = np.array([[1.0 - DL * DL]])
-        Rinv = np.linalg.inv(R)
-        F = AL + BL @ Rinv * DL @ CL
-        H = np.block([[F, BL @ Rinv @ BL.T], [-CL.T @ (1.0 + DL * Rinv * DL) @ CL, -F.T]])
-        eigs = np.linalg.eigvals(H)
-        sc = max(1.0, np.max(np.abs(eigs)))
-        w_gain = np.unique(np.abs(eigs[np.abs(eigs.real) < 1e-7 * sc].imag))
-        if w_gain.size:
-            vals = L_at(w_gain)
-            ok = np.abs(np.abs(vals) - 1.0) < 1e-5
-            for val, w in zip(vals[ok], w_gain[ok]):
-                # phase distance from -1: |angle(L) - 180|
-                dist = abs(np.degrees(np.angle(-val)))
-                if dist < pm:
-                    pm, w_pm = dist, w
+    if ok.any():
+        dist = np.abs(np.degrees(np.angle(-L_gain[ok])))
+        pm, w_pm = float(dist.min()), float(w_gain[ok][np.argmin(dist)])
     return ClassicalMargins(float(k_low), float(k_high), float(pm), float(to_rad_s(w_low)),
                             float(to_rad_s(w_high)), float(to_rad_s(w_pm)) if np.isfinite(w_pm) else np.nan)
+
+
+def _is_phase_crossing(L: np.ndarray) -> np.ndarray:
+    """``L`` finite and real to 1e-6 relative."""
+    return np.isfinite(L) & (np.abs(L.imag) <= 1e-6 * np.maximum(1.0, np.abs(L)))
+
+
+def _is_gain_crossing(L: np.ndarray) -> np.ndarray:
+    """``|L| = 1`` to 1e-5."""
+    return np.isfinite(L) & (np.abs(np.abs(L) - 1.0) < 1e-5)
+
+
+def _crossing_values(S: SchurSystem, w: np.ndarray, is_crossing: Any, part: Any,
+                     level: float) -> tuple[np.ndarray, np.ndarray]:
+    """``L = 1/S - 1`` at the candidate frequencies ``w``, with up to three Newton steps on
+    ``part(S(jw)) = level`` for the candidates that ``is_crossing`` rejects at first."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        L = 1.0 / S.response(w)[:, 0, 0] - 1.0
+        bad = np.nonzero(~is_crossing(L) & (w > 0))[0]
+        for _ in range(3 if bad.size else 0):
+            G, dG = S.response_slope(w[bad])
+            step = (part(G[:, 0, 0]) - level) / part(dG[:, 0, 0])
+            w[bad] = np.abs(w[bad] - np.where(np.isfinite(step), step, 0.0))
+            L[bad] = 1.0 / S.response(w[bad])[:, 0, 0] - 1.0
+            bad = bad[~is_crossing(L[bad])]
+            if not bad.size:
+                break
+    return L, w
+
+
+def _negative_axis_roots(mu: np.ndarray, scale: float) -> np.ndarray:
+    """``w = sqrt(-mu)`` for the ``mu`` on the negative real axis: ``mu = s^2`` with ``s = x + jw``
+    and ``|x| < 1e-7 max(scale, |s|)`` (the imaginary-axis test applied to ``s``)."""
+    r = np.sqrt(np.abs(mu))
+    tol = 2e-7 * r * np.maximum(scale, r)
+    keep = (np.abs(mu.imag) <= tol) & (mu.real <= tol)
+    return np.sqrt(np.maximum(-mu[keep].real, 0.0))
+
+
+def _zeros(A: np.ndarray, b: np.ndarray, c: np.ndarray, d: float) -> np.ndarray:
+    """Finite zeros of the SISO system ``(A, b, c, d)``.
+
+    With ``d != 0`` they are the eigenvalues of ``A - b c / d`` (the poles of the inverse system).
+    With ``d = 0`` and ``c b != 0`` (relative degree one) they are the eigenvalues of the zero
+    dynamics ``(I - b (c b)^-1 c) A`` other than one eigenvalue at 0, for which ``c`` is a left
+    eigenvector (Isidori, Nonlinear Control Systems, 3rd ed. 1995, Sec. 4.3, linear case); callers
+    treat 0 as a candidate anyway. When neither division is well conditioned, the generalised
+    eigenvalues of the Rosenbrock pencil ``[[A, b], [c, d]] - s diag(I, 0)`` (QZ).
+    """
+    n = A.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=complex)
+    size = float(np.linalg.norm(b) * np.linalg.norm(c))
+    a_norm = max(float(np.max(np.abs(A))), 1e-300)
+    cb = float((c @ b)[0, 0])
+    if abs(d) * a_norm > 1e-6 * size:
+        return eigenvalues(A - b @ (c / d))
+    if abs(cb) > 1e-6 * size:
+        return eigenvalues(A - b @ ((c @ A) / cb))
+    big = np.block([[A, b], [c, np.array([[d]])]])
+    E = np.zeros((n + 1, n + 1))
+    E[:n, :n] = np.eye(n)
+    zeros = scipy.linalg.eigvals(big, E)
+    return zeros[np.isfinite(zeros)]
 
 
 def disk_margin(L: Any, skew: float = 0.0) -> float:

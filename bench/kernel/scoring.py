@@ -19,13 +19,13 @@ from bench.kernel.closed_loop import ClosedLoop, interconnect
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidControllerError
 from bench.kernel.lqg_solution import lqg_solution
-from bench.kernel.lti import dlyap
+from bench.kernel.lti import SchurForm, dlyap_schur, schur_system
 from bench.kernel.margins import (
     ClassicalMargins,
     DiskMargin,
-    classical_margins_from_sensitivity,
-    multiloop_disk_margin,
-    sensitivity_disk_margin,
+    classical_margins,
+    multiloop_margin,
+    sensitivity_margin,
 )
 from bench.kernel.simulate import simulate_cost
 
@@ -105,15 +105,17 @@ def exact_cost(problem: "Problem", controller: Controller) -> float:  # noqa: F8
     direct sensor-noise feedthrough of a non-delayed controller.
     """
     cl = closed_loop(problem, controller)
-    if cl.spectral_radius() >= 1.0:
+    form = SchurForm(cl.Acl, problem.Ts)
+    if form.spectral_radius >= 1.0:
         return math.inf
-    return _cost_of(cl, problem)
+    return _cost_of(cl, problem, form)
 
 
-def _cost_of(cl: ClosedLoop, problem: "Problem") -> float:  # noqa: F821
-    X = dlyap(cl.Acl, cl.state_noise(problem.W, problem.V))
+def _cost_of(cl: ClosedLoop, problem: "Problem", form: SchurForm) -> float:  # noqa: F821
+    X = dlyap_schur(form, cl.state_noise(problem.W, problem.V))
     M = cl.cost_weight(problem.Q, problem.R)
-    return float(np.trace(M @ X) + np.trace(cl.Uv.T @ problem.R @ cl.Uv @ problem.V))
+    # tr(M X) as an elementwise sum (X symmetric): O(n^2), not a matrix product.
+    return float(np.sum(M * X) + np.trace(cl.Uv.T @ problem.R @ cl.Uv @ problem.V))
 
 
 def input_sensitivity(cl: ClosedLoop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -152,23 +154,22 @@ def score(problem: "Problem", controller: Controller, *, monte_carlo: "MonteCarl
     (True, 1.0, 1.0007)
     """
     cl = closed_loop(problem, controller)
-    rho = cl.spectral_radius()
-    j_opt = lqg_solution(problem).cost
+    # One Schur reduction of the closed loop serves the spectral radius, the Lyapunov equation and
+    # every frequency response and Hamiltonian below.
+    form = SchurForm(cl.Acl, problem.Ts)
+    rho = form.spectral_radius
     m = problem.n_inputs
     if not rho < 1.0:
         return Scores(stable=False, spectral_radius=rho, cost=math.inf, cost_ratio=math.inf, alpha=0.0, m_d=1.0,
                       disk_gain_low=1.0, disk_gain_high=1.0, disk_phase_margin_deg=0.0, alpha_loop=(0.0,) * m,
                       gain_margin_low=1.0, gain_margin_high=1.0, phase_margin_deg=0.0)
-    cost = _cost_of(cl, problem)
-    A, B, C, D = input_sensitivity(cl)
-    dt = problem.Ts
-    loops: list[DiskMargin] = []
-    classical: list[ClassicalMargins] = []
-    for i in range(m):
-        Bi, Ci, Di = B[:, [i]], C[[i], :], D[[i]][:, [i]]
-        loops.append(sensitivity_disk_margin(A, Bi, Ci, Di, dt))
-        classical.append(classical_margins_from_sensitivity(A, Bi, Ci, Di, dt))
-    disk = loops[0] if m == 1 else multiloop_disk_margin(A, B, C, D, dt)
+    cost = _cost_of(cl, problem, form)
+    _, B, C, D = input_sensitivity(cl)
+    S = schur_system(form, B, C, D)
+    channels = [S.channel(i) for i in range(m)] if m > 1 else [S]
+    loops: list[DiskMargin] = [sensitivity_margin(Si) for Si in channels]
+    classical: list[ClassicalMargins] = [classical_margins(Si) for Si in channels]
+    disk = loops[0] if m == 1 else multiloop_margin(S)
     worst_low = max(classical, key=lambda c: c.gain_low)
     worst_high = min(classical, key=lambda c: c.gain_high)
     worst_pm = min(classical, key=lambda c: c.phase_deg)
@@ -180,7 +181,7 @@ def score(problem: "Problem", controller: Controller, *, monte_carlo: "MonteCarl
         stable=True,
         spectral_radius=rho,
         cost=cost,
-        cost_ratio=cost / j_opt,
+        cost_ratio=cost / lqg_solution(problem).cost,
         alpha=disk.alpha,
         m_d=disk.m_d,
         disk_gain_low=lo,
