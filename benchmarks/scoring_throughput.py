@@ -79,10 +79,11 @@ def default_count(n_cl: int) -> int:
 
 def doyle_case(count: int, rng: np.random.Generator) -> Case:
     """Second-order companion-form controllers near theta_LQG (closed loop n = 4)."""
-    p = problems.get("doyle")
     t0 = time.perf_counter()
+    p = problems.get("doyle")
+    t1 = time.perf_counter()
     lqg_solution(p)
-    lqg_s = time.perf_counter() - t0
+    t2 = time.perf_counter()
     base = np.array(p.reference["theta_lqg"])
     out = []
     while len(out) < count:
@@ -90,15 +91,16 @@ def doyle_case(count: int, rng: np.random.Generator) -> Case:
         K = bench.Controller(AK=[[0, t[0]], [1, t[1]]], BK=[[1], [0]], CK=[[t[2], t[3]]], dt=p.Ts)
         if bench.exact_cost(p, K) < np.inf:
             out.append(K)
-    return Case("doyle", p, out, 0.0, lqg_s)
+    return Case("doyle", p, out, t1 - t0, t2 - t1)
 
 
 def flexible_case(count: int, rng: np.random.Generator) -> Case:
     """Third-order canonical-form controllers from the seed's search box (closed loop n = 7)."""
-    p = problems.get("flexible")
     t0 = time.perf_counter()
+    p = problems.get("flexible")
+    t1 = time.perf_counter()
     lqg_solution(p)
-    lqg_s = time.perf_counter() - t0
+    t2 = time.perf_counter()
     lo, hi = np.array(p.reference["theta_lower"]), np.array(p.reference["theta_upper"])
     out = []
     while len(out) < count:
@@ -106,7 +108,7 @@ def flexible_case(count: int, rng: np.random.Generator) -> Case:
         K = bench.Controller(AK=[[0, 1, 0], [0, 0, 1], t[:3]], BK=[[0], [0], [1]], CK=[t[3:]], dt=p.Ts)
         if bench.exact_cost(p, K) < np.inf:
             out.append(K)
-    return Case("flexible", p, out, 0.0, lqg_s)
+    return Case("flexible", p, out, t1 - t0, t2 - t1)
 
 
 def chain_case(n_cl: int, count: int, rng: np.random.Generator) -> Case:

@@ -91,7 +91,8 @@ class SchurForm:
     Tr, Zr : numpy.ndarray
         Real Schur form ``A = Zr Tr Zr'`` (``Tr`` upper quasi-triangular).
     T, Z : numpy.ndarray
-        Complex Schur form ``A = Z T Z^H`` (``T`` upper triangular), from the real one.
+        Complex Schur form ``A = Z T Z^H`` (``T`` upper triangular): from the real one by
+        ``rsf2csf`` above order `_DIRECT_COMPLEX_MAX_ORDER`, by its own ``zgees`` call below.
     poles : numpy.ndarray
         Eigenvalues of ``A`` (the diagonal of ``T``).
     """
@@ -388,14 +389,10 @@ def dlyap_schur(form: SchurForm, W: np.ndarray) -> np.ndarray:
     ``Ac = I - 2M`` (the map scipy's ``solve_discrete_lyapunov`` uses), solved in the real Schur
     basis, where ``Zr' Ac Zr`` is quasi-triangular, by the recursive blocked Bartels-Stewart
     algorithm of Jonsson & Kagstrom (ACM TOMS 28(4), 2002) with LAPACK ``dtrsyl`` at the leaves.
-    Up to order `_KRON_MAX_ORDER`: ``(I - A kron A) vec X = vec W`` directly, as `dlyap_batch`.
     """
     n = form.order
     if n == 0:
         return np.zeros((0, 0))
-    if n <= _KRON_MAX_ORDER:  # small: one Kronecker solve is cheaper than the Schur-basis steps
-        X = np.linalg.solve(np.eye(n * n) - np.kron(form.A, form.A), W.reshape(n * n)).reshape(n, n)
-        return 0.5 * (X + X.T)
     G = form.Zr.T @ form.inverse_shift
     rhs = -2.0 * (G @ W @ G.T)
     Tq = form.continuous_quasi_triangular
@@ -485,7 +482,7 @@ def hinf_norm_of(sys: SchurSystem, *, tol: float = 1e-10) -> HinfNorm:
     Lemma 4.7) give the frequencies where a singular value crosses ``gamma``; the gain at the
     interval midpoints raises the lower bound until no crossing remains at
     ``gamma = (1 + 2 tol) * value``. The starting bound is the gain at 0, infinity, the pole
-    frequencies and a coarse log grid (BS's heuristic); from order `_REFINE_MIN_ORDER` on, the best
+    frequencies, a coarse log grid and the midpoints between them (BS's heuristic, widened); from order `_REFINE_MIN_ORDER` on, the best
     peaks (and later the best interval) are first maximised locally in frequency (bounded Brent), so
     that usually one Hamiltonian eigenvalue computation certifies the result.
     """

@@ -6,7 +6,8 @@ negative feedback, ``S = (I + L)^-1``. The disk margin for skew ``sigma`` is
 seed's ``m_d = (2 + alpha) / (2 - alpha)`` and the disk phase margin ``2 atan(alpha / 2)``.
 Norms are exact (`bench.kernel.lti.hinf_norm_of`): the norm ``g`` comes with the certificate
 ``g <= ||S + (sigma-1)/2 I||_inf <= g (1 + 2 tol)``, ``tol = 1e-10``, so a reported ``alpha = 1/g``
-never exceeds the true one, nor any gridded value, by more than ``2e-10`` relative. Every computation on one closed loop shares one Schur form of its state matrix
+never exceeds the true one, nor any gridded value, by more than ``2e-10`` relative. Every
+computation on one closed loop shares one Schur form of its state matrix
 (`bench.kernel.lti.SchurSystem`).
 """
 
@@ -218,7 +219,8 @@ def classical_margins(S: SchurSystem) -> ClassicalMargins:
     low = neg & (k >= 1e-12) & (k <= 1.0)
     high = neg & (k > 1.0)
     k_low, w_low = (float(k[low].max()), float(w_phase[low][np.argmax(k[low])])) if low.any() else (0.0, np.nan)
-    k_high, w_high = (float(k[high].min()), float(w_phase[high][np.argmin(k[high])])) if high.any() else (np.inf, np.nan)
+    k_high, w_high = ((float(k[high].min()), float(w_phase[high][np.argmin(k[high])])) if high.any()
+                      else (np.inf, np.nan))
 
     # Gain crossovers: the phase distance from -1 is |angle(-L)|.
     ok = _is_gain_crossing(L_gain)
