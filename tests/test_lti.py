@@ -8,7 +8,6 @@ from bench.kernel.lti import (
     SchurForm,
     bilinear_to_continuous,
     dlyap,
-    dlyap_batch,
     dlyap_schur,
     freqresp,
     hinf_norm,
@@ -27,16 +26,14 @@ def _random_stable(rng, n, m, p, discrete):
     return A, rng.standard_normal((n, m)), rng.standard_normal((p, n)), rng.standard_normal((p, m))
 
 
-def test_dlyap_batch_matches_scipy():
+def test_dlyap_matches_scipy():
     rng = np.random.default_rng(0)
-    A = np.stack([_random_stable(rng, 5, 1, 1, True)[0] for _ in range(8)])
-    W = np.stack([(lambda M: M @ M.T)(rng.standard_normal((5, 5))) for _ in range(8)])
-    X = dlyap_batch(A, W)
-    for i in range(8):
-        ref = scipy.linalg.solve_discrete_lyapunov(A[i], W[i])
-        # Kronecker solve vs Bartels-Stewart: both backward stable, 1e-9 relative is far above rounding.
-        np.testing.assert_allclose(X[i], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
-        np.testing.assert_allclose(dlyap(A[i], W[i]), ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+    for _ in range(8):
+        A = _random_stable(rng, 5, 1, 1, True)[0]
+        W = (lambda M: M @ M.T)(rng.standard_normal((5, 5)))
+        ref = scipy.linalg.solve_discrete_lyapunov(A, W)
+        # The same Bartels-Stewart solve, symmetrised: agreement to rounding.
+        np.testing.assert_allclose(dlyap(A, W), ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
 
 
 def test_bilinear_map_preserves_frequency_response():

@@ -21,8 +21,6 @@ import scipy.linalg
 import scipy.optimize
 from scipy.linalg import lapack
 
-# Batched Kronecker solves are used up to this order; beyond it, scipy's Bartels-Stewart per item.
-_KRON_MAX_ORDER = 12
 # Frequency points per multi-shift triangular solve (working memory n * _CHUNK * inputs complex numbers).
 _CHUNK = 256
 # Rows per block of the blocked back substitution (the off-diagonal updates are matrix products).
@@ -46,23 +44,6 @@ def dlyap(A: np.ndarray, W: np.ndarray) -> np.ndarray:
     """Solve ``X = A X A' + W`` (discrete Lyapunov; ``A`` must be Schur). Symmetrised result."""
     X = scipy.linalg.solve_discrete_lyapunov(A, W)
     return 0.5 * (X + X.T)
-
-
-def dlyap_batch(A: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """Solve ``X_i = A_i X_i A_i' + W_i`` for a stack ``A`` of shape (N, n, n).
-
-    Uses one batched linear solve of ``(I - A kron A) vec X = vec W`` for small ``n`` and
-    `dlyap` per item otherwise. ``W`` may be (n, n) (shared) or (N, n, n).
-    """
-    A = np.asarray(A, dtype=float)
-    N, n, _ = A.shape
-    W = np.broadcast_to(np.asarray(W, dtype=float), (N, n, n))
-    if n > _KRON_MAX_ORDER:
-        return np.stack([dlyap(A[i], W[i]) for i in range(N)])
-    kron = np.einsum("bij,bkl->bikjl", A, A).reshape(N, n * n, n * n)
-    lhs = np.eye(n * n)[None] - kron
-    X = np.linalg.solve(lhs, W.reshape(N, n * n, 1)).reshape(N, n, n)
-    return 0.5 * (X + np.swapaxes(X, 1, 2))
 
 
 def bilinear_to_continuous(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, ...]:
