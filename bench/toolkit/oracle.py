@@ -51,10 +51,9 @@ from bench.toolkit.policies import Parametrisation
 # the smallest chunk padded to _MIN_MAP columns.
 _CHUNK = 2048
 _MIN_MAP = 16
-# Largest closed-loop order solved densely by default (see PolicyOracle's ``solver``), and the
-# largest the dense solver compiles by default (its ``jit="auto"``).
-DENSE_MAX_ORDER = 5
-_JIT_MAX_ORDER = 8
+# Largest closed-loop order solved densely, and compiled, by default (PolicyOracle's ``solver``
+# and ``jit``): benchmarks/oracle_throughput.py measures the dense solve faster at orders 4 and 7.
+DENSE_MAX_ORDER = 8
 SOLVERS = ("auto", "dense", "eigen")
 # The eigen solver splits a batch over threads only when each gets at least this many rows.
 _MIN_THREAD_ROWS = 16
@@ -91,7 +90,7 @@ def _jit_directory() -> str:
 
 def _use_jit(jit: bool | str, order: int) -> bool:
     if jit == "auto":
-        return order <= _JIT_MAX_ORDER
+        return order <= DENSE_MAX_ORDER
     if not isinstance(jit, bool):
         raise InvalidDataError("jit", f"must be True, False or 'auto', got {jit!r}")
     return jit
@@ -146,14 +145,14 @@ class PolicyOracle:
         ``"eigen"``: numpy, one eigendecomposition of the closed loop per policy serving the
         equation and its adjoint (`bench.kernel.stein.solve_stein_pair`, O(n^3) per policy), the
         gradient by the adjoint formula. ``"auto"`` (default) takes ``"dense"`` for closed loops of
-        at most `DENSE_MAX_ORDER` (5) states, where its compiled code is faster, and ``"eigen"``
+        at most `DENSE_MAX_ORDER` (8) states, where its compiled code is faster, and ``"eigen"``
         above (``benchmarks/oracle_throughput.py`` measures both; docs/rl-search.md has the figures).
     jit : bool or "auto"
         Dense solver only: compile the casadi functions to C (casadi's own QR linear solver, which
         code-generates) with the system compiler; otherwise casadi's virtual machine calls
-        LAPACK's pivoted LU. ``"auto"`` (default) compiles when the closed loop has at most 8
-        states, after a one-off compilation of 0.5-2 s that `cached_oracle` amortises across
-        cells. Falls back to the virtual machine if compilation fails.
+        LAPACK's pivoted LU. ``"auto"`` (default) compiles when the closed loop has at most
+        `DENSE_MAX_ORDER` states, after a one-off compilation of 0.5-2 s that `cached_oracle`
+        amortises across cells. Falls back to the virtual machine if compilation fails.
     threads : int, optional
         Threads per batch (default: up to 2, the cores of the reference machine).
     """
