@@ -18,7 +18,7 @@ exactly. Both run in this process on the same controllers; the script prints the
 cost difference and ``(grid alpha - exact alpha) / exact alpha``, and whether the exact ``alpha``
 is never above the gridded one.
 
-Run: ``python benchmarks/scoring_throughput.py [--orders 4 7 20 100 500 1000] [--count N]
+Run: ``python benchmarks/scoring_throughput.py [--orders 4,7,20,100,500,1000] [--count N]
 [--baseline-max-order N] [--json]``
 """
 
@@ -195,10 +195,19 @@ def print_row(row: Row, baseline_max: int) -> None:
           f"LQG {row.lqg_s:.2f} s): bench.score {row.score_s:.3g} s/controller | {base}", flush=True)
 
 
+def _orders(text: str) -> list[int]:
+    """``--orders`` as a list of integers (comma-separated)."""
+    try:
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"comma-separated integers, got {text!r}") from None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--orders", type=int, nargs="+", default=list(DEFAULT_ORDERS),
-                        help="closed-loop orders: 4 (Doyle), 7 (flexible), multiples of 4 (spring chain)")
+    parser.add_argument("--orders", type=_orders, default=list(DEFAULT_ORDERS),
+                        help="comma-separated closed-loop orders: 4 (Doyle), 7 (flexible), multiples of 4 "
+                             "(spring chain); default " + ",".join(map(str, DEFAULT_ORDERS)))
     parser.add_argument("--count", type=int, default=None,
                         help="controllers per order (default: 200 for small loops, 2000/n, at least 2)")
     parser.add_argument("--baseline-max-order", type=int, default=1000,

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.kernel import blas_threads
 from bench.kernel.closed_loop import ClosedLoop, interconnect
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidControllerError
@@ -154,6 +155,12 @@ def score(problem: "Problem", controller: Controller, *, monte_carlo: "MonteCarl
     (True, 1.0, 1.0007)
     """
     cl = closed_loop(problem, controller)
+    small = cl.Acl.shape[0] < blas_threads.SINGLE_THREAD_BELOW_ORDER
+    with blas_threads.limited(1 if small else None):
+        return _score(problem, cl, monte_carlo)
+
+
+def _score(problem: "Problem", cl: ClosedLoop, monte_carlo: "MonteCarlo | None") -> Scores:  # noqa: F821
     # One Schur reduction of the closed loop serves the spectral radius, the Lyapunov equation and
     # every frequency response and Hamiltonian below.
     form = SchurForm(cl.Acl, problem.Ts)

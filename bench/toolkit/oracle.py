@@ -40,8 +40,8 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from threadpoolctl import ThreadpoolController
 
+from bench.kernel import blas_threads
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.lti import dlyap, psd_factor
 from bench.kernel.stein import solve_stein_pair
@@ -58,16 +58,6 @@ SOLVERS = ("auto", "dense", "eigen")
 # The eigen solver splits a batch over threads only when each gets at least this many rows.
 _MIN_THREAD_ROWS = 16
 _POOLS: dict[int, ThreadPoolExecutor] = {}
-
-
-_BLAS: list[ThreadpoolController] = []
-
-
-def _blas_controller() -> ThreadpoolController:
-    """The process's BLAS thread-pool controller (built once: it scans the loaded libraries)."""
-    if not _BLAS:
-        _BLAS.append(ThreadpoolController())
-    return _BLAS[0]
 
 
 def _pool(threads: int) -> ThreadPoolExecutor:
@@ -210,7 +200,7 @@ class PolicyOracle:
             cuts = np.linspace(0, rows, self.threads + 1).astype(int)
             # One BLAS thread per worker thread: OpenBLAS's own pool serialises concurrent callers
             # (measured at order 20: 6,100 rows/s with it, 10,700 without, on 2 cores).
-            with _blas_controller().limit(limits=1, user_api="blas"):
+            with blas_threads.limited(1):
                 parts = list(_pool(self.threads).map(
                     lambda sl: self._impl(theta[sl], gain[sl], var[sl], gradient),
                     [slice(lo, hi) for lo, hi in zip(cuts[:-1], cuts[1:])]))
