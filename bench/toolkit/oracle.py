@@ -60,6 +60,15 @@ _MIN_THREAD_ROWS = 16
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 
 
+def _default_threads() -> int:
+    """Threads per batch: ``OMP_NUM_THREADS`` when set (the local executor sets it to 1 in its
+    workers, which already occupy every core), otherwise up to 2."""
+    try:
+        return max(1, int(os.environ["OMP_NUM_THREADS"]))
+    except (KeyError, ValueError):
+        return min(2, os.cpu_count() or 1)
+
+
 def _pool(threads: int) -> ThreadPoolExecutor:
     """A process-wide thread pool per size (threads are reused: starting them per call costs more
     than a small batch)."""
@@ -144,7 +153,8 @@ class PolicyOracle:
         `DENSE_MAX_ORDER` states, after a one-off compilation of 0.5-2 s that `cached_oracle`
         amortises across cells. Falls back to the virtual machine if compilation fails.
     threads : int, optional
-        Threads per batch (default: up to 2, the cores of the reference machine).
+        Threads per batch (default: ``OMP_NUM_THREADS`` if set, as in the benchmark's worker
+        processes, otherwise up to 2, the cores of the reference machine).
     """
 
     def __init__(self, problem: Any, parametrisation: Parametrisation, *, solver: str = "auto",
@@ -159,7 +169,7 @@ class PolicyOracle:
         self.n_theta = par.n_theta
         self.n_inputs = m
         self.order = problem.A.shape[0] + par.order
-        self.threads = max(1, int(threads if threads is not None else min(2, os.cpu_count() or 1)))
+        self.threads = max(1, int(threads if threads is not None else _default_threads()))
         if solver == "auto":
             solver = "dense" if self.order <= DENSE_MAX_ORDER else "eigen"
         self.solver = solver
@@ -438,21 +448,18 @@ def _positive_definite(Z: np.ndarray) -> np.ndarray:
     """Row-wise Stein certificate: ``Z - I/2`` positive definite (so ``Z > 0``).
 
     ``Z = T(Z) + I`` with a positive operator ``T``, so a stable loop has ``Z >= I``; conversely a
-    positive definite solution proves (mean-square) stability. One batched Cholesky factorisation
-    decides the usual all-stable batch; a batch with a failure takes eigenvalues per row.
+    positive definite solution proves (mean-square) stability. Decided by the pivots of symmetric
+    Gaussian elimination (all positive iff positive definite), vectorised over the rows, so
+    unstable rows cost no more than stable ones.
     """
     ok = np.all(np.isfinite(Z), axis=(1, 2))
-    shifted = 0.5 * (Z + np.swapaxes(Z, 1, 2)) - 0.5 * np.eye(Z.shape[1])
-    if ok.all():
-        try:
-            np.linalg.cholesky(shifted)
-            return ok
-        except np.linalg.LinAlgError:
-            pass
-    out = np.zeros(Z.shape[0], dtype=bool)
-    if ok.any():
-        out[ok] = np.linalg.eigvalsh(shifted[ok])[:, 0] > 0.0
-    return out
+    S = np.where(ok[:, None, None], 0.5 * (Z + np.swapaxes(Z, 1, 2)), 1.0) - 0.5 * np.eye(Z.shape[1])
+    for k in range(S.shape[1]):
+        pivot = S[:, k, k]
+        ok &= pivot > 0.0
+        col = S[:, k + 1:, k] / np.where(ok, pivot, 1.0)[:, None]
+        S[:, k + 1:, k + 1:] -= col[:, :, None] * S[:, k, None, k + 1:]
+    return ok
 
 
 # --------------------------------------------------------------------- numpy reference
