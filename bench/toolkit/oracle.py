@@ -454,11 +454,12 @@ def _positive_definite(Z: np.ndarray) -> np.ndarray:
     """
     ok = np.all(np.isfinite(Z), axis=(1, 2))
     S = np.where(ok[:, None, None], 0.5 * (Z + np.swapaxes(Z, 1, 2)), 1.0) - 0.5 * np.eye(Z.shape[1])
-    for k in range(S.shape[1]):
-        pivot = S[:, k, k]
-        ok &= pivot > 0.0
-        col = S[:, k + 1:, k] / np.where(ok, pivot, 1.0)[:, None]
-        S[:, k + 1:, k + 1:] -= col[:, :, None] * S[:, k, None, k + 1:]
+    with np.errstate(all="ignore"):  # rows near instability overflow; their pivots then fail
+        for k in range(S.shape[1]):
+            pivot = S[:, k, k]
+            ok &= pivot > 0.0
+            col = S[:, k + 1:, k] / np.where(ok, pivot, 1.0)[:, None]
+            S[:, k + 1:, k + 1:] -= col[:, :, None] * S[:, k, None, k + 1:]
     return ok
 
 
