@@ -19,9 +19,9 @@ Closed loops (policies uniform in a box, stabilising draws only):
 
 - order 4, ``doyle``: companion form of order 2 in the seed's box ``H`` (``methods.rl_search``).
 - order 7, ``flexible``: controllable canonical form of order 3 in the seed's box.
-- orders 12, 20, 40, ``random-<n>``: a random SISO plant of order ``n - 2`` scaled to spectral
-  radius 0.9 (seeded), ``Q = W = I``, ``R = V = 1``, and a companion-form policy of order 2 with
-  every parameter uniform in ``[-0.1, 0.1]``.
+- orders 12, 20, 40: `problems.random_plant.random_plant` of order ``n - 2`` (seed ``n``; a random
+  SISO plant scaled to spectral radius 0.9) and a companion-form policy of order 2 with every
+  parameter uniform in ``[-0.1, 0.1]``.
 
 Both solvers are timed up to order 8 (``dense`` compiles up to there), ``eigen`` beyond; ``*``
 marks the one ``PolicyOracle`` picks by default. The oracle's first call (building and compiling)
@@ -44,6 +44,7 @@ import numpy as np
 import scipy.linalg
 
 import problems
+from problems.random_plant import random_plant
 from bench.toolkit.oracle import PolicyOracle, closed_loop_data
 from bench.toolkit.policies import Parametrisation, make
 from methods.rl_search import RlSearch
@@ -51,17 +52,6 @@ from methods.rl_search import RlSearch
 SEED_PROBLEMS = {4: "doyle", 7: "flexible"}
 # Both solvers are timed up to this closed-loop order (the dense one compiles up to 8 by default).
 DENSE_COMPARED_UP_TO = 8
-
-
-def random_problem(n_cl: int, order: int, seed: int = 0) -> problems.Problem:
-    """A seeded random SISO plant of order ``n_cl - order`` with spectral radius 0.9."""
-    rng = np.random.default_rng(seed + n_cl)
-    n = n_cl - order
-    A = rng.standard_normal((n, n))
-    A *= 0.9 / np.max(np.abs(np.linalg.eigvals(A)))
-    return problems.Problem(name=f"random-{n_cl}", A=A, B=rng.standard_normal((n, 1)), Bw=np.eye(n),
-                            C=rng.standard_normal((1, n)), Q=np.eye(n), R=np.eye(1), W=np.eye(n), V=np.eye(1),
-                            Ts=1.0)
 
 
 def case(n_cl: int) -> tuple[problems.Problem, Parametrisation, np.ndarray, np.ndarray]:
@@ -72,7 +62,7 @@ def case(n_cl: int) -> tuple[problems.Problem, Parametrisation, np.ndarray, np.n
         par = make(d["parametrisation"], d["order"])
         return problems.get(name), par, np.array(d["box_low"], float), np.array(d["box_high"], float)
     par = make("companion", 2)
-    return random_problem(n_cl, 2), par, np.full(par.n_theta, -0.1), np.full(par.n_theta, 0.1)
+    return random_plant(n_cl - 2, seed=n_cl), par, np.full(par.n_theta, -0.1), np.full(par.n_theta, 0.1)
 
 
 def stabilising_thetas(problem: problems.Problem, par: Parametrisation, low: np.ndarray, high: np.ndarray,

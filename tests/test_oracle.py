@@ -8,6 +8,7 @@ import pytest
 import scipy.linalg
 
 import problems
+from problems.random_plant import random_plant
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.scoring import exact_cost
 from bench.toolkit.oracle import PolicyOracle, adjoint_gradient, closed_loop_data
@@ -129,20 +130,9 @@ def test_adjoint_with_scipy_lyapunov_agrees():
     np.testing.assert_allclose(g1, g2, rtol=1e-8)
 
 
-def _random_problem(n_cl, seed=0):
-    """A seeded random SISO plant of order ``n_cl - 2`` (spectral radius 0.9) for a companion-2 policy."""
-    rng = np.random.default_rng(seed + n_cl)
-    n = n_cl - 2
-    A = rng.standard_normal((n, n))
-    A *= 0.9 / np.max(np.abs(np.linalg.eigvals(A)))
-    return problems.Problem(name=f"random-{n_cl}", A=A, B=rng.standard_normal((n, 1)), Bw=np.eye(n),
-                            C=rng.standard_normal((1, n)), Q=np.eye(n), R=np.eye(1), W=np.eye(n), V=np.eye(1),
-                            Ts=1.0)
-
-
 @pytest.mark.parametrize("n_cl", [20, 40])
 def test_high_order_loops_match_scorer_and_central_differences(n_cl):
-    p, par = _random_problem(n_cl), make("companion", 2)
+    p, par = random_plant(n_cl - 2, seed=n_cl), make("companion", 2)
     oracle = PolicyOracle(p, par)
     assert oracle.solver == "eigen"
     draws = np.random.default_rng(0).uniform(-0.1, 0.1, (200, par.n_theta))

@@ -82,12 +82,12 @@ class SteinSolution:
     @property
     def X(self) -> np.ndarray:
         """``X`` in full, shape (N, n, n), real symmetric."""
-        return _sym((self.L @ self.Xt @ _h(self.L)).real)
+        return _sym((self.L @ self.Xt @ conj_transpose(self.L)).real)
 
     @property
     def Y(self) -> np.ndarray:
         """``Y`` in full, shape (N, n, n), real symmetric."""
-        return _sym((_h(self.R) @ self.Yt @ self.R).real)
+        return _sym((conj_transpose(self.R) @ self.Yt @ self.R).real)
 
 
 def solve_stein_pair(A: np.ndarray, F: np.ndarray, H: np.ndarray, b: np.ndarray | None = None,
@@ -206,12 +206,12 @@ def _eigen_pair(lam: np.ndarray, V: np.ndarray, Vi: np.ndarray, F: np.ndarray, H
     """The pair in eigen-coordinates ``Xt``, ``Yt`` (``X = V Xt V^H``, ``Y = V^-H Yt V^-1``; module docstring)."""
     den = 1.0 - lam[:, :, None] * lam.conj()[:, None, :]
     FV = Vi @ F
-    Xt = (FV @ _h(FV)) / den
+    Xt = (FV @ conj_transpose(FV)) / den
     HV = H @ V
-    Yt = (_h(HV) @ HV) / den.conj()
+    Yt = (conj_transpose(HV) @ HV) / den.conj()
     ok = np.ones(lam.shape[0], dtype=bool)
     if s is not None:
-        beta, gamma = Vi @ b, _h(V) @ c  # b_i in X-coordinates; c_i' X c_i = gamma_i^H Xt gamma_i
+        beta, gamma = Vi @ b, conj_transpose(V) @ c  # b_i in X-coordinates; c_i' X c_i = gamma_i^H Xt gamma_i
         Pt = beta.swapaxes(1, 2)[:, :, :, None] * beta.conj().swapaxes(1, 2)[:, :, None, :] / den[:, None]
         Qt = gamma.swapaxes(1, 2)[:, :, :, None] * gamma.conj().swapaxes(1, 2)[:, :, None, :] / den.conj()[:, None]
         Xt, Yt, ok = _with_noise(Xt, Yt, Pt, Qt, gamma, beta, s)
@@ -274,7 +274,7 @@ def _inverse(V: np.ndarray) -> np.ndarray:
         return out
 
 
-def _h(M: np.ndarray) -> np.ndarray:
+def conj_transpose(M: np.ndarray) -> np.ndarray:
     """Conjugate transpose of the last two axes."""
     return M.conj().swapaxes(-1, -2)
 
@@ -283,4 +283,4 @@ def _sym(M: np.ndarray) -> np.ndarray:
     return 0.5 * (M + M.swapaxes(-1, -2))
 
 
-__all__ = ["COND_LIMIT", "SteinSolution", "solve_stein_pair"]
+__all__ = ["COND_LIMIT", "SteinSolution", "conj_transpose", "solve_stein_pair"]

@@ -44,7 +44,7 @@ import numpy as np
 from bench.kernel import blas_threads
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.lti import dlyap, psd_factor
-from bench.kernel.stein import solve_stein_pair
+from bench.kernel.stein import conj_transpose, solve_stein_pair
 from bench.toolkit.policies import Parametrisation
 
 # Rows are pushed through casadi in chunks of at most this many columns (one mapped call per chunk),
@@ -404,18 +404,18 @@ class _EigenSolver:
         if not gradient:
             return cost, None, sol.stable
         Lp, Lc = L[:, :n, :], L[:, n:, :]  # plant and controller rows of L
-        Rp, Rc = _h(Rm[:, :, :n]), _h(Rm[:, :, n:])  # ... and of R^H
-        core_Lc = sol.core @ _h(Lc)
+        Rp, Rc = conj_transpose(Rm[:, :, :n]), conj_transpose(Rm[:, :, n:])  # ... and of R^H
+        core_Lc = sol.core @ conj_transpose(Lc)
         G12 = 2.0 * (Rp @ core_Lc).real
-        G21 = 2.0 * (Rc @ sol.core @ _h(Lp)).real
+        G21 = 2.0 * (Rc @ sol.core @ conj_transpose(Lp)).real
         G22 = 2.0 * (Rc @ core_Lc).real
-        X22 = (Lc @ Xt @ _h(Lc)).real
-        Y22 = (Rc @ Yt @ _h(Rc)).real
+        X22 = (Lc @ Xt @ conj_transpose(Lc)).real
+        Y22 = (Rc @ Yt @ conj_transpose(Rc)).real
         gAK = G22
         gBK = G21 @ C.T + G22 @ (Dg @ CK).swapaxes(1, 2) + 2.0 * Y22 @ BK @ self.V
         gCK = Bg.swapaxes(1, 2) @ G12 + BKDg.swapaxes(1, 2) @ G22 + 2.0 * self.R @ CK @ X22
         if noisy:
-            Lc_b, Rb = _h(L) @ c, Rm @ b  # c_i, b_i in the coordinates of Xt, Yt
+            Lc_b, Rb = conj_transpose(L) @ c, Rm @ b  # c_i, b_i in the coordinates of Xt, Yt
             y = np.einsum("bki,bkl,bli->bi", Lc_b.conj(), Xt, Lc_b).real  # c_i' X c_i
             z = np.einsum("bki,bkl,bli->bi", Rb.conj(), Yt, Rb).real  # b_i' Y b_i
             Xc = (Lc @ Xt @ Lc_b).real  # controller rows of X c_i
@@ -511,11 +511,6 @@ def adjoint_gradient(problem: Any, par: Parametrisation, theta: np.ndarray, gain
         dM = _blkdiag(np.zeros((n, n)), dCK.T @ problem.R @ CK + CK.T @ problem.R @ dCK)
         grad[i] = np.trace(Y @ dW) + np.trace(X @ dM) + 2.0 * np.trace(Y @ dAcl @ X @ Acl.T)
     return J, grad
-
-
-def _h(M: np.ndarray) -> np.ndarray:
-    """Conjugate transpose of the last two axes."""
-    return M.conj().swapaxes(-1, -2)
 
 
 def _blkdiag(a: np.ndarray, b: np.ndarray) -> np.ndarray:
