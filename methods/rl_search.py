@@ -106,7 +106,7 @@ class RlSearch(ModelFreeMethod):
         "box_high": Param((), "upper corner of the search box H (empty: discount annealing)"),
         "scale": Param("box", "step preconditioner: box-normalised coordinates, or plain gradient",
                        choices=("box", "none")),
-        "anneal_steps": Param(500, "no box: discount-annealing gradient steps per chain", low=1),
+        "anneal_steps": Param(1000, "no box: discount-annealing gradient steps per chain", low=1),
     }
     grid: ClassVar[Mapping[str, Any]] = {"b": (0.0, 0.2, 0.4)}
     stochastic: ClassVar[bool] = True

@@ -9,6 +9,7 @@ import bench
 import methods
 import problems
 from bench.kernel.errors import MethodError
+from bench.toolkit import stabilise
 from bench.toolkit.environment import make_environment
 from bench.toolkit.policies import search_box, search_form
 from bench.toolkit.stabilise import anneal, start_points
@@ -68,6 +69,34 @@ def test_annealing_is_deterministic_for_a_seed():
 def test_annealing_out_of_budget_is_a_method_error():
     with pytest.raises(MethodError, match="reached discount 1 within 2 gradient steps"):
         _anneal(_unstable_plant(), max_steps=2)
+
+
+def test_collapsed_backtracking_restarts_from_the_scaled_gradient():
+    # An ascent direction fails every trial; once alpha falls below ALPHA_MIN the chain restarts with
+    # H = step / |g| I and alpha = 1, and that restarted step lowers the cost.
+    p = problems.get("DIS5")
+    env = make_environment(p)
+    par = search_form("auto", 0, p.n_inputs, p.n_outputs, p.n_states)
+    theta = start_points(np.random.default_rng(1), 1, par.n_theta, 1e-3)
+    draw, gamma = stabilise.nominal_draw(p.n_inputs), np.array([0.55])
+    J, g = stabilise.expected_cost(env, par, theta, draw, discount=gamma)
+    ascent = -np.eye(par.n_theta)[None]
+    alpha = np.array([1.5 * stabilise.ALPHA_MIN])
+    th, J1, g1, H1, a1 = stabilise._step(env, par, draw, theta, J, g, ascent, alpha, gamma, 1e-3)
+    np.testing.assert_array_equal(th, theta)
+    assert a1[0] == 1.0
+    np.testing.assert_allclose(H1[0], 1e-3 / np.linalg.norm(g) * np.eye(par.n_theta), rtol=1e-12)
+    th2, J2, *_ = stabilise._step(env, par, draw, th, J1, g1, H1, a1, gamma, 1e-3)
+    assert J2[0] < J[0] and not np.array_equal(th2, theta)
+
+
+def test_annealing_stabilises_the_ill_conditioned_dis5():
+    # DIS5: four unstable modes (|z| 1.17-1.23), inputs entering with gains ~0.02, J_LQG = 3.3e6.
+    # Measured with seed 1: 6 of 8 chains at discount 1 within 1000 steps (3 without the restart).
+    p = problems.get("DIS5")
+    env, par, res = _anneal(p, seed=1, chains=8, max_steps=1000)
+    assert res.reached.sum() >= 5
+    assert bench.score(p, par.controller(res.theta[np.argmax(res.reached)], p.Ts)).stable
 
 
 RL = methods.get("rl-search")

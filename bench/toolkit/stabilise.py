@@ -51,6 +51,8 @@ from bench.kernel.errors import InvalidDataError, MethodError
 RATIO = 2.0
 #: Halvings of the discount tried for the first one (gamma_0 >= 2^-60).
 _MAX_HALVINGS = 60
+#: Backtracking floor: below it a chain's quasi-Newton estimate restarts (`_step`).
+ALPHA_MIN = 1e-6
 
 Draw = tuple[np.ndarray, np.ndarray, np.ndarray]
 
@@ -126,7 +128,7 @@ def start_points(rng: np.random.Generator, chains: int, n_theta: int, scale: flo
     return scale * rng.standard_normal((chains, n_theta))
 
 
-def anneal(env: Any, par: Any, theta: np.ndarray, *, draw: Draw | None = None, max_steps: int = 500,
+def anneal(env: Any, par: Any, theta: np.ndarray, *, draw: Draw | None = None, max_steps: int = 1000,
            stage_steps: int = 10, step: float = 1e-3, bisections: int = 10) -> Annealing:
     """Discount annealing from ``theta`` (module docstring) on the expected cost over ``draw``.
 
@@ -168,8 +170,7 @@ def anneal(env: Any, par: Any, theta: np.ndarray, *, draw: Draw | None = None, m
     gamma = _first_discount(env, par, theta, draw)
     first = gamma.copy()
     J, g = expected_cost(env, par, theta, draw, discount=gamma)
-    norm = np.linalg.norm(g, axis=1)
-    H = (step / np.where(norm > 0, norm, 1.0))[:, None, None] * np.eye(theta.shape[1])[None]
+    H = _scaled_identity(g, step)
     alpha = np.ones(theta.shape[0])
     taken = raises = 0
     J, g, gamma = _raise(env, par, theta, draw, J, g, gamma, bisections)
@@ -180,7 +181,7 @@ def anneal(env: Any, par: Any, theta: np.ndarray, *, draw: Draw | None = None, m
         for _ in range(min(stage_steps, max_steps - taken)):
             taken += 1
             theta[idx], J[idx], g[idx], H[idx], alpha[idx] = _step(env, par, draw, theta[idx], J[idx], g[idx],
-                                                                 H[idx], alpha[idx], gamma[idx])
+                                                                 H[idx], alpha[idx], gamma[idx], step)
         J[idx], g[idx], gamma[idx] = _raise(env, par, theta[idx], draw, J[idx], g[idx], gamma[idx], bisections)
         raises += 1
     reached = (gamma >= 1.0) & np.isfinite(J)
@@ -192,10 +193,10 @@ def anneal(env: Any, par: Any, theta: np.ndarray, *, draw: Draw | None = None, m
 
 
 def _step(env: Any, par: Any, draw: Draw, theta: np.ndarray, J: np.ndarray, g: np.ndarray, H: np.ndarray,
-          alpha: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, ...]:
+          alpha: np.ndarray, gamma: np.ndarray, step: float) -> tuple[np.ndarray, ...]:
     """One quasi-Newton step per chain with backtracking: the trial ``theta - alpha H g`` is kept only if its
     cost is finite and lower (then ``alpha`` doubles, at most 1, and ``H`` takes the BFGS update),
-    otherwise ``alpha`` halves."""
+    otherwise ``alpha`` halves; below ``ALPHA_MIN`` the chain restarts with ``H = step / |g| I``, ``alpha = 1``."""
     trial = theta - alpha[:, None] * np.einsum("cij,cj->ci", H, g)
     Jt, gt = expected_cost(env, par, trial, draw, discount=gamma)
     ok = np.isfinite(Jt) & (Jt < J)
@@ -203,7 +204,20 @@ def _step(env: Any, par: Any, draw: Draw, theta: np.ndarray, J: np.ndarray, g: n
     if ok.any():
         H[ok] = _bfgs(H[ok], trial[ok] - theta[ok], gt[ok] - g[ok])
         theta[ok], J[ok], g[ok] = trial[ok], Jt[ok], gt[ok]
-    return theta, J, g, H, np.where(ok, np.minimum(1.0, 2.0 * alpha), 0.5 * alpha)
+    alpha = np.where(ok, np.minimum(1.0, 2.0 * alpha), 0.5 * alpha)
+    # Restart from the scaled gradient direction where backtracking has collapsed (a step of
+    # alpha |H g| too short to lower J in floating point, as at the saddle theta = 0 of the bilinear forms).
+    stuck = alpha < ALPHA_MIN
+    if stuck.any():
+        H[stuck] = _scaled_identity(g[stuck], step)
+        alpha[stuck] = 1.0
+    return theta, J, g, H, alpha
+
+
+def _scaled_identity(g: np.ndarray, step: float) -> np.ndarray:
+    """``step / |g| I`` per chain: an inverse-Hessian estimate whose first step has length ``step``."""
+    norm = np.linalg.norm(g, axis=1)
+    return (step / np.where(norm > 0, norm, 1.0))[:, None, None] * np.eye(g.shape[1])[None]
 
 
 def _bfgs(H: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
