@@ -138,7 +138,10 @@ class _Loop:
             H[i, i] = plus[i] + minus[i] - 2.0 * p0
             for j in range(i):
                 H[i, j] = H[j, i] = flat(eye[i] + eye[j]) - p0 - L[i] - L[j] - 0.5 * (H[i, i] + H[j, j])
-        self._p0, self._L, self._H = p0, L, H
+        # Only the BK D CK block is quadratic, so H is sparse (zero for strictly proper plants): keep its
+        # nonzero (i, j) slices, both orders, for the products in `_flat` and `d_parts`.
+        rows, cols = np.nonzero(np.any(H != 0.0, axis=2))
+        self._p0, self._L, self._H_rows, self._H_cols, self._H_vals = p0, L, rows, cols, H[rows, cols]
         Acl, Bd, Ux = self._interconnect(np.zeros(n))
         self._shapes = (Acl.shape, Bd.shape, Ux.shape)
         probe = np.random.default_rng(0).standard_normal(n)
@@ -149,7 +152,8 @@ class _Loop:
                               f"(relative misfit {err:.2e})")
 
     def _flat(self, theta: np.ndarray) -> np.ndarray:
-        return self._p0 + theta @ self._L + 0.5 * np.einsum("i,j,ijk->k", theta, theta, self._H)
+        quad = (theta[self._H_rows] * theta[self._H_cols]) @ self._H_vals
+        return self._p0 + theta @ self._L + 0.5 * quad
 
     def _split(self, v: np.ndarray) -> tuple[np.ndarray, ...]:
         out, start = [], 0
@@ -163,11 +167,13 @@ class _Loop:
         """``(Acl, Bd, Ux)`` of the scorer's interconnection (`bench.kernel.scoring.closed_loop`); ``S_i = Ux R Bd + I``."""
         return self._split(self._flat(np.asarray(theta, dtype=float)))  # type: ignore[return-value]
 
-    def d_parts(self, theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """Derivatives of ``(Acl, Bd, Ux)`` along each ``theta_i``: ``L_i + sum_j H_ij theta_j``."""
-        D = self._L + np.einsum("j,ijk->ik", np.asarray(theta, dtype=float), self._H)
-        dA, dB, dU = self._split(D)
-        return [(dA[i], dB[i], dU[i]) for i in range(self.par.n_theta)]
+    def d_parts(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Derivatives of ``(Acl, Bd, Ux)`` along each ``theta_i`` (``L_i + sum_j H_ij theta_j``), stacked:
+        arrays of shape ``(n_theta,) + shape``."""
+        theta = np.asarray(theta, dtype=float)
+        D = self._L.copy()
+        np.add.at(D, self._H_rows, theta[self._H_cols, None] * self._H_vals)
+        return self._split(D)  # type: ignore[return-value]
 
     def cost(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
         """``(J, dJ/dtheta)`` from the oracle (``inf`` and zeros when unstable)."""
@@ -192,13 +198,17 @@ class _Loop:
             return sig, None
         Yt = np.linalg.solve(np.swapaxes(lhs, 1, 2), np.broadcast_to(Ux.T.astype(complex), (z.size, N, m)))
         Y = np.swapaxes(Yt, 1, 2)                           # Ux (zI - Acl)^-1
-        g = np.empty((z.size, self.par.n_theta))
-        for i, (dA, dB, dU) in enumerate(self.d_parts(theta)):
-            dM = dU @ X + Y @ dB + Y @ dA @ X
-            if m == 1:
-                g[:, i] = np.real(np.conj(M[:, 0, 0]) * dM[:, 0, 0]) / np.maximum(sig, 1e-300)
-            else:  # d sigma_max = Re(u' dM v) for a simple largest singular value
-                g[:, i] = np.real(np.einsum("ki,kij,kj->k", np.conj(U[:, :, 0]), dM, np.conj(Vh[:, 0, :])))
+        dA, dB, dU = self.d_parts(theta)
+        P = self.par.n_theta
+        # dM_i = dU_i X + Y dB_i + Y dA_i X for all parameters i at once (frequencies f, (F, P, m, m)):
+        # the last term as one product of the (F m m, N^2) outer products Y (x) X with dA.
+        YX = np.einsum("fan,fqb->fabnq", Y, X).reshape(z.size * m * m, N * N)
+        dM = (YX @ dA.reshape(P, N * N).T).reshape(z.size, m, m, P).transpose(0, 3, 1, 2)
+        dM += np.einsum("pan,fnb->fpab", dU, X) + np.einsum("fan,pnb->fpab", Y, dB)
+        if m == 1:
+            g = np.real(np.conj(M[:, 0, 0])[:, None] * dM[:, :, 0, 0]) / np.maximum(sig, 1e-300)[:, None]
+        else:  # d sigma_max = Re(u' dM v) for a simple largest singular value
+            g = np.real(np.einsum("fa,fpab,fb->fp", np.conj(U[:, :, 0]), dM, np.conj(Vh[:, 0, :])))
         return sig, g
 
     def spectral_radius(self, theta: np.ndarray, grad: bool = True) -> tuple[float, np.ndarray]:
@@ -213,9 +223,9 @@ class _Loop:
         den = np.conj(y) @ x
         g = np.zeros(self.par.n_theta)
         if rho > 0 and abs(den) > 1e-14:
-            for i, (dA, _, _) in enumerate(self.d_parts(theta)):
-                dl = (np.conj(y) @ dA @ x) / den
-                g[i] = float(np.real(np.conj(lk) * dl)) / rho
+            dA = self.d_parts(theta)[0]
+            dl = np.einsum("a,pab,b->p", np.conj(y), dA, x) / den
+            g = np.real(np.conj(lk) * dl) / rho
         return rho, g
 
     def exact_alpha(self, theta: np.ndarray) -> tuple[float, float]:

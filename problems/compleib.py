@@ -273,7 +273,7 @@ def _pose(name: str) -> tuple[Problem, Posing]:
         try:
             problem = Problem(
                 name=name, A=Ad, B=Bd, Bw=Bw, C=C, Q=Q, R=R, W=W, V=V, N=N, S=S, Ts=Ts,
-                title=f"COMPleib {name}: order {n}, {B2.shape[1]} inputs, {C.shape[0]} outputs",
+                title=f"COMPleib {name}: order {n}, {_count(B2.shape[1], 'input')}, {_count(C.shape[0], 'output')}",
                 citation=_CITATION, origin=origin, reference={},
                 notes="Posed by the rule of problems.compleib (the same for every COMPleib plant); "
                       f"regularisations: {Posing(Ts, omega, omega_from, eps_R, eps_V, eps_W, eps_Q).regularisations()}.")
@@ -324,6 +324,11 @@ def small_names() -> tuple[str, ...]:
 def problem_factories() -> dict[str, Any]:
     """``{name: zero-argument builder}`` for the registry's lazily built entries."""
     return {name: (lambda name=name: pose(name)) for name in NAMES if name not in NOT_POSED}
+
+
+def _count(k: int, noun: str) -> str:
+    """``"1 input"``, ``"3 inputs"``."""
+    return f"{k} {noun}" if k == 1 else f"{k} {noun}s"
 
 
 __all__ = ["EPS", "NAMES", "NOT_POSED", "SMALL_ORDER", "ContinuousPlant", "Posing", "load", "pose", "posing",

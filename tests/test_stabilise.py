@@ -129,3 +129,21 @@ def test_rl_rollout_without_a_box_is_a_clear_method_error():
     p = problems.get("two-mass-spring")
     with pytest.raises(MethodError, match="no search box"):
         m.synthesize(make_environment(p), m.resolve(p.name, {}), 0)
+
+
+def test_bfgs_update_is_the_product_form_and_meets_the_secant_condition():
+    # Nocedal & Wright Eq. (6.17): H+ = (I - rho s y') H (I - rho y s') + rho s s', rho = 1 / (y's).
+    rng = np.random.default_rng(0)
+    n = 7
+    A = rng.standard_normal((3, n, n))
+    H = A @ A.transpose(0, 2, 1) + np.eye(n)
+    s = rng.standard_normal((3, n))
+    y = s + 0.1 * rng.standard_normal((3, n))
+    y[2] = -s[2]  # negative curvature: no update
+    out = stabilise._bfgs(H, s, y)
+    for c in range(2):
+        rho = 1.0 / (s[c] @ y[c])
+        V = np.eye(n) - rho * np.outer(s[c], y[c])
+        np.testing.assert_allclose(out[c], V @ H[c] @ V.T + rho * np.outer(s[c], s[c]), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out[c] @ y[c], s[c], rtol=1e-12)
+    np.testing.assert_array_equal(out[2], H[2])

@@ -12,7 +12,9 @@ import methods
 import problems
 from bench.kernel.errors import InvalidDataError, MethodError
 from bench.kernel.lqg_solution import lqg_solution
+from bench.toolkit.environment import make_environment
 from bench.toolkit.policies import make
+from bench.toolkit.stabilise import anneal, start_points
 from methods.structured_frontier import _Loop, alpha_of, frequency_grid
 
 METHOD = methods.get("structured-frontier")
@@ -112,10 +114,23 @@ def test_bad_counts_name_the_field():
         METHOD.synthesize(p, METHOD.resolve("doyle", {"n_starts": 0}), 0)
 
 
-def test_sensitivity_and_radius_gradients_match_finite_differences():
-    p = problems.get("doyle")
-    loop = _Loop(p, make("companion", 2))
-    theta = np.array(p.reference["theta_lqg"]) * np.array([1.0, 1.3, 1.1, 1.1])
+def _mimo_point():
+    """distillation (2 x 2) with a block-companion order-2 policy at a stabilising point (annealed)."""
+    p = problems.get("distillation")
+    par = make("block-companion", 2, 2, 2)
+    theta0 = start_points(np.random.default_rng(0), 1, par.n_theta, 1e-3)
+    res = anneal(make_environment(p), par, theta0)
+    return p, par, res.theta[0] * (1.0 + 0.1 * np.random.default_rng(1).standard_normal(par.n_theta))
+
+
+@pytest.mark.parametrize("case", ["doyle", "distillation"])
+def test_sensitivity_and_radius_gradients_match_finite_differences(case):
+    if case == "doyle":
+        p, par = problems.get("doyle"), make("companion", 2)
+        theta = np.array(p.reference["theta_lqg"]) * np.array([1.0, 1.3, 1.1, 1.1])
+    else:
+        p, par, theta = _mimo_point()
+    loop = _Loop(p, par)
     freqs = frequency_grid(32)
     sig, g = loop.sensitivity_peaks(theta, freqs)
     rho, gr = loop.spectral_radius(theta)
@@ -130,14 +145,14 @@ def test_sensitivity_and_radius_gradients_match_finite_differences():
         rm, _ = loop.spectral_radius(theta - e, grad=False)
         assert gr[i] == pytest.approx((rp - rm) / (2 * h), rel=1e-5, abs=1e-9)
     # The quadratic model of the closed loop is the scorer's interconnection.
-    cl = bench.kernel.scoring.closed_loop(p, make("companion", 2).controller(theta, p.Ts))
+    cl = bench.kernel.scoring.closed_loop(p, par.controller(theta, p.Ts))
     Acl, Bd, Ux = loop.parts(theta)
     np.testing.assert_allclose(Acl, cl.Acl, atol=1e-12)
     np.testing.assert_allclose(Bd, cl.Bd_cl, atol=1e-12)
     np.testing.assert_allclose(Ux, cl.Ux, atol=1e-12)
     # And the sensitivity peak on the grid never exceeds the exact H-infinity norm.
     alpha, _ = loop.exact_alpha(theta)
-    assert np.max(sig) <= (1.0 / alpha) * (1 + 1e-10)
+    assert alpha > 0 and np.max(sig) <= (1.0 / alpha) * (1 + 1e-10)
 
 
 def test_lqg_is_the_low_target_limit():
