@@ -94,8 +94,8 @@ class H2HinfLmi(ModelBasedMethod):
     parameters: ClassVar[Mapping[str, Param]] = {
         "m_d_factor": Param(1.25, "disk-margin target as a multiple of the LQG margin m_d_LQG",
                             low=1.0, low_open=True),
-        "m_d": Param(0.0, "absolute disk-margin target (0: m_d_factor x m_d_LQG)",
-                     low=0.0, high=math.inf),
+        "m_d": Param(0.0, "absolute target (0: relative); replaces the m_d_factor grid",
+                     low=0.0, high=math.inf, supersedes=("m_d_factor",)),
         "form": Param("delayed", "controller form: delayed (DK = 0) or current (DK free)", choices=lmi.FORMS),
     }
     grid: ClassVar[Mapping[str, Any]] = {"m_d_factor": RELATIVE_TARGETS}

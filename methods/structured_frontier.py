@@ -386,8 +386,8 @@ class StructuredFrontier(ModelBasedMethod):
     parameters: ClassVar[Mapping[str, Param]] = {
         "m_d_factor": Param(1.25, "disk-margin target as a multiple of the LQG margin m_d_LQG",
                             low=1.0, low_open=True),
-        "m_d": Param(0.0, "absolute disk-margin target (0: m_d_factor x m_d_LQG)",
-                     low=0.0, high=math.inf),
+        "m_d": Param(0.0, "absolute target (0: relative); replaces the m_d_factor grid",
+                     low=0.0, high=math.inf, supersedes=("m_d_factor",)),
         "n_starts": Param(4, "SLSQP starts (the first stabilising draws)", low=1),
         "n_screen": Param(10000, "policies drawn uniformly in the box and screened for stability", low=1),
         "order": Param(0, "controller order (0: full order n if n <= 10, else 4)", low=0),

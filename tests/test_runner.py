@@ -237,6 +237,18 @@ def test_param_override_coercion_and_errors(harness_plugin):
         runner.plan(entries, methods=["no-such"])
 
 
+@pytest.mark.parametrize("method", ["structured-frontier", "h2hinf-lmi"])
+def test_an_absolute_target_replaces_the_relative_target_grid(method):
+    entries = (SuiteEntry(seeds=(0,)),)
+    default = runner.plan(entries, problems=["doyle"], methods=[method])
+    assert sorted(c.params["m_d_factor"] for c in default) == [1.1, 1.25, 1.5, 2.0]
+    absolute = runner.plan(entries, problems=["doyle"], methods=[method], params={"m_d": ["1.2", "1.4"]})
+    assert sorted((c.params["m_d"], c.params["m_d_factor"]) for c in absolute) == [(1.2, 1.25), (1.4, 1.25)]
+    both = runner.plan(entries, problems=["doyle"], methods=[method],
+                       params={"m_d": ["1.2"], "m_d_factor": ["1.1", "2"]})
+    assert len(both) == 2  # a grid given explicitly is kept
+
+
 def test_suite_naming_missing_method_is_a_clear_error():
     suite = Suite("s", "", (SuiteEntry(problems=("doyle",), methods=("not-a-method",)),
                             SuiteEntry(problems=("doyle",), methods=("lqg",))))

@@ -158,8 +158,8 @@ def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = No
         Replace every entry's seeds.
     params : mapping of str to sequence of str, optional
         ``--param`` values (text, coerced by each method's ``coerce``); they replace the grid of
-        that parameter for every selected method that has it. A name no selected method has is
-        an error.
+        that parameter for every selected method that has it, and drop the grid of the parameters
+        it supersedes (`bench.toolkit.parameters.Param`). A name no selected method has is an error.
     suite : str
         Suite name, for error messages.
 
@@ -227,6 +227,12 @@ def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = No
                              for k, vals in overrides.items() if k in method.parameters})
             except InvalidDataError as exc:
                 raise type(exc)(f"{exc.field} of method {method.name!r}", exc.reason) from None
+            given = {k for k in (*entry.params, *overrides) if k in method.parameters}
+            declared = method.params()
+            for key in given:  # a given parameter drops the default grid of those it supersedes
+                for other in declared[key].supersedes:
+                    if other not in given:
+                        grid.pop(other, None)
             keys = sorted(grid)
             method_seeds = entry_seeds if method.stochastic else entry_seeds[:1]
             for problem in probs:

@@ -72,6 +72,9 @@ class Param:
         Exclude the bound itself (``low=0, low_open=True`` is "> 0").
     choices : tuple
         The admissible values (strings) of a ``choice`` parameter.
+    supersedes : tuple of str
+        Parameters this one replaces when it is given: a suite entry or ``--param`` that sets it drops
+        their default grid (``m_d`` sets the target that ``m_d_factor`` would otherwise scale).
 
     Raises
     ------
@@ -88,11 +91,13 @@ class Param:
     low_open: bool = False
     high_open: bool = False
     choices: tuple[Any, ...] = ()
+    supersedes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         kind = self.kind or _infer_kind(self.default, self.choices)
         object.__setattr__(self, "kind", kind)
         object.__setattr__(self, "choices", tuple(self.choices))
+        object.__setattr__(self, "supersedes", tuple(self.supersedes))
         if kind not in KINDS:
             raise InvalidDataError("Param.kind", f"{kind!r} is not one of {', '.join(KINDS)}")
         if kind == "choice" and not self.choices:
