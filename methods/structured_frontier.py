@@ -32,8 +32,10 @@ Algorithm (what was measured to work; see docs/baselines.md)
    frequency set ``{w_k}``: a coarse grid (linear and logarithmic in ``w Ts`` on ``(0, pi]``)
    plus, after each SLSQP solve, the exact peak frequency of the result found by
    `bench.kernel.lti.hinf_norm`; SLSQP is re-run from the result until the exact margin meets the target
-   (at most ``_ROUNDS`` rounds). ``alpha_c = alpha_t (1 + 1e-6)`` so that SLSQP's own constraint
-   tolerance cannot leave the exact margin below target. Constraint gradients are exact:
+   (at most ``_ROUNDS`` rounds; none when phase 1, which maximises the grid margin of a start below
+   target, ends with even the grid margin, an upper bound on the exact one, under target).
+   ``alpha_c = alpha_t (1 + 1e-6)`` so that SLSQP's own constraint tolerance cannot leave the exact
+   margin below target. Constraint gradients are exact:
    ``dS = dUx X + Y dBd + Y dAcl X`` with ``X = (zI - Acl)^-1 Bd``, ``Y = Ux (zI - Acl)^-1``; the
    closed-loop matrices are at most quadratic in ``theta``, so their derivatives are taken as
    central differences, which are exact for quadratics. Stability: ``rho(Acl) <= 1 - 1e-6`` with
@@ -344,10 +346,17 @@ def _solve_start(loop: _Loop, theta0: np.ndarray, centre: np.ndarray, width: np.
                 best.update(theta=theta, J=J, alpha=alpha)
         return alpha, w_peak
 
-    if phase1:
-        record(u)
     status, success, rounds = "", False, 0
     alpha, w_peak = 0.0, math.nan
+    if phase1:
+        alpha, w_peak = record(u)
+        if np.max(loop.sensitivity_peaks(to_theta(u), freqs, grad=False)[0]) * alpha_t > 1.0:
+            # Phase 1 stopped (a local maximum of the margin, or its iterations) with even the grid
+            # margin, an upper bound on the exact one, below target: no SLSQP rounds from this start.
+            theta = to_theta(u)
+            return {"theta": theta, "J": loop.cost(theta)[0], "alpha": alpha, "feasible": False,
+                    "iterations": iterations, "rounds": 0, "status": "phase 1 below target", "success": False,
+                    "n_freqs": int(freqs.size), "phase1": True}
     for rounds in range(1, _ROUNDS + 1):
         con = _sensitivity_constraints(loop, to_theta, width, freqs, alpha_t * (1.0 + tighten))
         res = scipy.optimize.minimize(objective, u, jac=True, method="SLSQP", constraints=[con],

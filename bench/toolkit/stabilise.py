@@ -222,15 +222,14 @@ def _scaled_identity(g: np.ndarray, step: float) -> np.ndarray:
 
 def _bfgs(H: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
     """BFGS update of inverse-Hessian estimates ``H`` (c, n, n) by steps ``s`` and gradient changes ``y``
-    (Nocedal & Wright, Numerical Optimization, Eq. (6.17), expanded to rank-two terms: O(n^2) per chain);
-    skipped where the curvature ``s'y`` is not positive."""
+    (Nocedal & Wright, Numerical Optimization, Eq. (6.17), in its product form, which keeps ``H``
+    symmetric positive definite in floating point); skipped where the curvature ``s'y`` is not positive."""
     sy = np.einsum("ci,ci->c", s, y)
     ok = sy > 1e-12 * np.linalg.norm(s, axis=1) * np.linalg.norm(y, axis=1)
     rho = np.where(ok, 1.0 / np.where(ok, sy, 1.0), 0.0)
-    Hy = np.einsum("cij,cj->ci", H, y)  # H is symmetric, so y'H = (Hy)'
-    yHy = np.einsum("ci,ci->c", y, Hy)
-    out = (H - rho[:, None, None] * (Hy[:, :, None] * s[:, None, :] + s[:, :, None] * Hy[:, None, :])
-           + (rho ** 2 * yHy + rho)[:, None, None] * s[:, :, None] * s[:, None, :])
+    n = s.shape[1]
+    V = np.eye(n)[None] - rho[:, None, None] * y[:, None, :] * s[:, :, None]
+    out = V @ H @ V.swapaxes(1, 2) + rho[:, None, None] * s[:, :, None] * s[:, None, :]
     return np.where(ok[:, None, None], out, H)
 
 
