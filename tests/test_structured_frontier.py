@@ -101,6 +101,23 @@ def test_infeasible_target_is_a_method_error():
         METHOD.synthesize(p, METHOD.resolve("doyle", {"m_d": 5.0, "n_starts": 2}), 0)
 
 
+def test_a_start_whose_phase_one_stays_below_target_skips_the_slsqp_rounds():
+    # Doyle at m_d >= 5 is above the Schwarz-Pick bound (previous test): phase 1 cannot reach it from
+    # any start, and the grid margin after phase 1 (an upper bound on the exact one) says so.
+    from methods.structured_frontier import _solve_start
+
+    p = problems.get("doyle")
+    params = METHOD.resolve("doyle", {"m_d": 5.0})
+    par = make("companion", 2)
+    loop = _Loop(p, par)
+    low, high = (np.asarray(params[k], dtype=float) for k in ("box_low", "box_high"))
+    draws = np.random.default_rng(0).uniform(low, high, size=(2000, par.n_theta))
+    start = draws[loop.oracle(draws, gradient=False).stable][0]
+    res = _solve_start(loop, start, 0.5 * (low + high), 0.5 * (high - low), alpha_of(5.0), frequency_grid(128), 200)
+    assert not res["feasible"] and res["rounds"] == 0 and res["status"] == "phase 1 below target"
+    assert res["phase1"] and 0.0 < res["alpha"] < alpha_of(5.0)
+
+
 @pytest.mark.parametrize("bad", [1.0, 0.5, -2.0])
 def test_bad_target_names_the_field(bad):
     p = problems.get("doyle")
