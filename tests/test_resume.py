@@ -22,7 +22,10 @@ def _start(site: Path, db: Path, jobs: int) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), str(REPO)]))
     argv = [sys.executable, "-m", "bench", "run", "--db", str(db), "--problems", "doyle", "--methods", "t-slow",
             "--seeds", f"0-{N_SEEDS - 1}", "--param", "delay=0.5", "--jobs", str(jobs)]
-    return subprocess.Popen(argv, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # A run started in the background of a non-interactive shell inherits SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler: restore the default, as a terminal's Ctrl-C finds it.
+    return subprocess.Popen(argv, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _wait_for_rows(proc: subprocess.Popen, db: Path, at_least: int = 1, timeout: float = 60.0) -> int:
