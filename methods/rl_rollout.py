@@ -39,8 +39,10 @@ Input perturbation ``Delta = 1 + U[-b_i, b_i]`` (seed Section III-C) is drawn pe
 method (passed to the rollout as ``input_gain``), the first episode of each evaluation nominal
 as in ``rl-search``; a candidate step whose nominal episode diverged is never taken.
 A box is required: on a problem without one (every problem but the seed's Doyle and flexible
-examples, unless ``box_low`` and ``box_high`` are given) the method fails with `MethodError`, since
-it has no rollout-only way to find a first stabilising policy (``rl-search`` anneals the discount).
+examples, unless ``box_low`` and ``box_high`` are given) the cell is skipped with that reason
+(`supports`), since the method has no rollout-only
+way to find a first stabilising policy (``rl-search`` anneals the discount, which needs the
+discounted cost; a rollout estimate of it is not built).
 The budget is counted in environment steps (each episode costs ``burn_in`` plus its averaged
 steps); `Synthesis.evaluations` reports the total. See docs/rollouts.md for measurements.
 """
@@ -103,8 +105,12 @@ class RlRollout(ModelFreeMethod):
     grid: ClassVar[Mapping[str, Sequence[Any]]] = {"b": (0.0, 0.4)}
     stochastic: ClassVar[bool] = True
 
-    def supports(self, spec: Any) -> str | None:
-        return policy_search_limit(spec.n_states)
+    def supports(self, spec: Any, params: Mapping[str, Any] | None = None) -> str | None:
+        limit = policy_search_limit(spec.n_states)
+        if limit is None and params is not None and not tuple(params["box_low"]) and not tuple(params["box_high"]):
+            return (f"{spec.name} has no search box (box_low, box_high), and rl-rollout has no rollout-only way to "
+                    f"find a first stabilising policy without one")
+        return limit
 
     def defaults_for(self, problem_name: str) -> dict[str, Any]:
         # the same policy form and search box as rl-search (the seed's, where it gives one)

@@ -191,26 +191,26 @@ class _Loop:
         lhs = z[:, None, None] * np.eye(N)[None] - Acl[None]
         X = np.linalg.solve(lhs, np.broadcast_to(Bd.astype(complex), (z.size, N, m)))
         M = Ux @ X + 0.5 * np.eye(m)                       # S - I/2 = Ux X + I - I/2
-        if m == 1:
+        if m == 1:  # the SVD of a scalar: u = M/|M|, v = 1
             sig = np.abs(M[:, 0, 0])
+            u, v = (M[:, 0, 0] / np.maximum(sig, 1e-300))[:, None], np.ones((z.size, 1))
         else:
             U, s, Vh = np.linalg.svd(M)
-            sig = s[:, 0]
+            sig, u, v = s[:, 0], U[:, :, 0], np.conj(Vh[:, 0, :])
         if not grad:
             return sig, None
         Yt = np.linalg.solve(np.swapaxes(lhs, 1, 2), np.broadcast_to(Ux.T.astype(complex), (z.size, N, m)))
         Y = np.swapaxes(Yt, 1, 2)                           # Ux (zI - Acl)^-1
         dA, dB, dU = self.d_parts(theta)
-        P = self.par.n_theta
-        # dM_i = dU_i X + Y dB_i + Y dA_i X for all parameters i at once (frequencies f, (F, P, m, m)):
-        # the last term as one product of the (F m m, N^2) outer products Y (x) X with dA.
-        YX = np.einsum("fan,fqb->fabnq", Y, X).reshape(z.size * m * m, N * N)
-        dM = (YX @ dA.reshape(P, N * N).T).reshape(z.size, m, m, P).transpose(0, 3, 1, 2)
-        dM += np.einsum("pan,fnb->fpab", dU, X) + np.einsum("fan,pnb->fpab", Y, dB)
-        if m == 1:
-            g = np.real(np.conj(M[:, 0, 0])[:, None] * dM[:, :, 0, 0]) / np.maximum(sig, 1e-300)[:, None]
-        else:  # d sigma_max = Re(u' dM v) for a simple largest singular value
-            g = np.real(np.einsum("fa,fpab,fb->fp", np.conj(U[:, :, 0]), dM, np.conj(Vh[:, 0, :])))
+        P, F = self.par.n_theta, z.size
+        # d sigma_max = Re(u' dM v) for a simple largest singular value, with dM_i = dU_i X + Y dB_i + Y dA_i X:
+        # Re(w' dU_i x + y dB_i v + y dA_i x) for x = X v, y = u' Y, w = u' (adjoint form), which for all
+        # parameters and frequencies is three real products of outer products with the stacked derivatives.
+        x = np.einsum("fnb,fb->fn", X, v)
+        y = np.einsum("fa,fan->fn", np.conj(u), Y)
+        outer = lambda a, b: (a[:, :, None] * b[:, None, :]).reshape(F, -1).real  # noqa: E731
+        g = (outer(np.conj(u), x) @ dU.reshape(P, -1).T + outer(y, v) @ dB.reshape(P, -1).T
+             + outer(y, x) @ dA.reshape(P, -1).T)
         return sig, g
 
     def spectral_radius(self, theta: np.ndarray, grad: bool = True) -> tuple[float, np.ndarray]:

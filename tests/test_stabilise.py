@@ -8,6 +8,7 @@ import pytest
 import bench
 import methods
 import problems
+from bench.harness.runner import Cell, run_cell
 from bench.kernel.errors import MethodError
 from bench.toolkit import stabilise
 from bench.toolkit.environment import make_environment
@@ -124,11 +125,19 @@ def test_structured_frontier_starts_from_annealed_policies():
     assert s.stable and s.m_d >= 1.2 * (1 - 1e-9) and s.cost_ratio < 1.01
 
 
-def test_rl_rollout_without_a_box_is_a_clear_method_error():
+def test_rl_rollout_without_a_box_is_skipped_with_its_reason_and_a_clear_error_if_called():
     m = methods.get("rl-rollout")
     p = problems.get("two-mass-spring")
     with pytest.raises(MethodError, match="no search box"):
         m.synthesize(make_environment(p), m.resolve(p.name, {}), 0)
+    row = run_cell(Cell("two-mass-spring", "rl-rollout", {}, 0))
+    assert row["status"] == "skipped" and "no search box" in row["error"]
+    # a box given as parameters is honoured: the cell runs (and here fails only at its empty screen budget)
+    n_theta = search_form("auto", 0, p.n_inputs, p.n_outputs, p.n_states).n_theta
+    box = {"box_low": (-1.0,) * n_theta, "box_high": (1.0,) * n_theta, "n_init": 1, "max_draws": 1, "episode_steps": 40,
+           "burn_in": 0, "screen_episodes": 1}
+    row = run_cell(Cell("two-mass-spring", "rl-rollout", box, 0))
+    assert row["status"] != "skipped"
 
 
 def test_bfgs_update_is_the_product_form_and_meets_the_secant_condition():

@@ -8,7 +8,7 @@ worker processes or machines), and `run` feeds the cells that are not stored yet
 and writes each finished row at once.
 
 Running a cell: ``problems.get``, ``methods.get``, ``method.resolve``; if
-``method.supports(EnvSpec)`` gives a reason the row is ``"skipped"``; the task is the `Problem`
+``method.supports(EnvSpec, params)`` gives a reason the row is ``"skipped"``; the task is the `Problem`
 (model-based) or ``make_environment(problem)`` (model-free); ``method.synthesize`` is timed; the
 harness (never the method) scores the controller with `bench.score`. Status ``"ok"``;
 ``"failed"`` if synthesis raised, returned no `Controller`, scoring raised, or the loop is
@@ -33,7 +33,7 @@ from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError, UnknownNameError
 from bench.kernel.scoring import lqg_reference, score
 from bench.toolkit.environment import env_spec, make_environment
-from bench.toolkit.method import Series, Synthesis, method_id
+from bench.toolkit.method import Series, Synthesis, method_id, support_reason
 
 
 class CellTimeout(BaseException):
@@ -342,7 +342,7 @@ def run_cell(cell: Cell) -> dict[str, Any]:
         method = method_registry.get(cell.method)
         params = method.resolve(cell.problem, cell.params)
         spec = env_spec(problem)
-        reason = method.supports(spec)
+        reason = support_reason(method, spec, params)
     except Exception as exc:  # noqa: BLE001 - becomes the row's error
         row.update(status="failed", error=format_error(exc), solver_status=f"not run: {type(exc).__name__}",
                    **collect())

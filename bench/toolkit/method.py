@@ -9,6 +9,7 @@ Methods return a `Synthesis` (controller plus facts about the run); they never s
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal, Mapping, Sequence
 
@@ -131,11 +132,13 @@ class Method:
         """Return a controller for ``task`` (a `Problem` or an `Environment`, see ``access``)."""
         raise NotImplementedError
 
-    def supports(self, spec: "EnvSpec") -> str | None:  # noqa: F821
+    def supports(self, spec: "EnvSpec", params: Mapping[str, Any] | None = None) -> str | None:  # noqa: F821
         """A reason string if the method cannot run on a problem with this interface, else None.
 
         ``spec`` is a `bench.toolkit.environment.EnvSpec` (sizes and sample time only) for every method,
-        so that model-free methods learn nothing more from it than from their environment.
+        so that model-free methods learn nothing more from it than from their environment. ``params``
+        are the cell's resolved parameters (`resolve`), for a reason that depends on them; an override
+        may take ``spec`` alone (`support_reason` asks it either way).
         """
         return None
 
@@ -205,6 +208,15 @@ class ModelFreeMethod(Method):
     """A method that receives only an environment: ``synthesize(env, params, seed)``."""
 
     access: ClassVar[Access] = "model-free"
+
+
+def support_reason(method: Method, spec: "EnvSpec", params: Mapping[str, Any]) -> str | None:  # noqa: F821
+    """``method.supports(spec, params)``, or ``method.supports(spec)`` for an override that takes ``spec`` alone."""
+    try:
+        takes_params = len(inspect.signature(method.supports).parameters) >= 2
+    except (TypeError, ValueError):  # a callable without an introspectable signature
+        takes_params = True
+    return method.supports(spec, params) if takes_params else method.supports(spec)
 
 
 def order_limit(n_states: int, limit: int, why: str) -> str | None:
