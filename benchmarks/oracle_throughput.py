@@ -44,10 +44,10 @@ import numpy as np
 import scipy.linalg
 
 import problems
-from problems.random_plant import random_plant
 from bench.toolkit.oracle import PolicyOracle, closed_loop_data
 from bench.toolkit.policies import Parametrisation, make
 from methods.rl_search import RlSearch
+from problems.random_plant import random_plant
 
 SEED_PROBLEMS = {4: "doyle", 7: "flexible"}
 # Both solvers are timed up to this closed-loop order (the dense one compiles up to 8 by default).

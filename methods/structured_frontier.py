@@ -32,8 +32,8 @@ Algorithm (what was measured to work; see docs/baselines.md)
    frequency set ``{w_k}``: a coarse grid (linear and logarithmic in ``w Ts`` on ``(0, pi]``)
    plus, after each SLSQP solve, the exact peak frequency of the result found by
    `bench.kernel.lti.hinf_norm`; SLSQP is re-run from the result until the exact margin meets the target
-   (at most ``_ROUNDS`` rounds; none when phase 1, which maximises the grid margin of a start below
-   target, ends with even the grid margin, an upper bound on the exact one, under target).
+   (at most ``_ROUNDS`` rounds), after phase 1, which raises the grid margin of a start below target
+   (SLSQP in epigraph form, stopped once 5% above target).
    ``alpha_c = alpha_t (1 + 1e-6)`` so that SLSQP's own constraint tolerance cannot leave the exact
    margin below target. Constraint gradients are exact:
    ``dS = dUx X + Y dBd + Y dAcl X`` with ``X = (zI - Acl)^-1 Bd``, ``Y = Ux (zI - Acl)^-1``; the
@@ -59,6 +59,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
+from bench.kernel import blas_threads
 from bench.kernel.errors import MethodError
 from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.margins import sensitivity_disk_margin
@@ -349,14 +350,9 @@ def _solve_start(loop: _Loop, theta0: np.ndarray, centre: np.ndarray, width: np.
     status, success, rounds = "", False, 0
     alpha, w_peak = 0.0, math.nan
     if phase1:
+        # Phase 1 may stop below target (its iteration limit, or a stalled line search on a badly
+        # scaled form: two-mass-spring's companion-4); the rounds below still start from its result.
         alpha, w_peak = record(u)
-        if np.max(loop.sensitivity_peaks(to_theta(u), freqs, grad=False)[0]) * alpha_t > 1.0:
-            # Phase 1 stopped (a local maximum of the margin, or its iterations) with even the grid
-            # margin, an upper bound on the exact one, below target: no SLSQP rounds from this start.
-            theta = to_theta(u)
-            return {"theta": theta, "J": loop.cost(theta)[0], "alpha": alpha, "feasible": False,
-                    "iterations": iterations, "rounds": 0, "status": "phase 1 below target", "success": False,
-                    "n_freqs": int(freqs.size), "phase1": True}
     for rounds in range(1, _ROUNDS + 1):
         con = _sensitivity_constraints(loop, to_theta, width, freqs, alpha_t * (1.0 + tighten))
         res = scipy.optimize.minimize(objective, u, jac=True, method="SLSQP", constraints=[con],
@@ -443,7 +439,8 @@ class StructuredFrontier(ModelBasedMethod):
             centre, width = np.zeros(par.n_theta), np.ones(par.n_theta)
         starts = stable[:n_starts]
         grid = frequency_grid(n_freq)
-        results = [_solve_start(loop, th, centre, width, alpha_t, grid, maxiter) for th in starts]
+        with blas_threads.limited(1):  # every matrix here is small: one BLAS thread is 10x faster on 2 cores
+            results = [_solve_start(loop, th, centre, width, alpha_t, grid, maxiter) for th in starts]
         feasible = [r for r in results if r["feasible"]]
         if not feasible:
             best_alpha = max(r["alpha"] for r in results)

@@ -10,6 +10,7 @@ import pytest
 import bench
 import methods
 import problems
+from bench.kernel import blas_threads
 from bench.kernel.errors import InvalidDataError, MethodError
 from bench.kernel.lqg_solution import lqg_solution
 from bench.toolkit.environment import make_environment
@@ -101,21 +102,26 @@ def test_infeasible_target_is_a_method_error():
         METHOD.synthesize(p, METHOD.resolve("doyle", {"m_d": 5.0, "n_starts": 2}), 0)
 
 
-def test_a_start_whose_phase_one_stays_below_target_skips_the_slsqp_rounds():
-    # Doyle at m_d >= 5 is above the Schwarz-Pick bound (previous test): phase 1 cannot reach it from
-    # any start, and the grid margin after phase 1 (an upper bound on the exact one) says so.
-    from methods.structured_frontier import _solve_start
+def test_a_start_whose_phase_one_stalls_below_target_still_reaches_it_in_the_rounds():
+    # two-mass-spring, companion-4, target m_d_LQG x 1.1 = 1.1795, from the second of the four annealed
+    # starts of seed 0: phase 1 (grid margin maximised in epigraph form) ends at its iteration limit with
+    # m_d 1.08, below target; the SLSQP rounds from there reach the target.
+    from methods.structured_frontier import _raise_margin, _solve_start
 
-    p = problems.get("doyle")
-    params = METHOD.resolve("doyle", {"m_d": 5.0})
-    par = make("companion", 2)
+    p = problems.get("two-mass-spring")
+    par = make("companion", 4)
     loop = _Loop(p, par)
-    low, high = (np.asarray(params[k], dtype=float) for k in ("box_low", "box_high"))
-    draws = np.random.default_rng(0).uniform(low, high, size=(2000, par.n_theta))
-    start = draws[loop.oracle(draws, gradient=False).stable][0]
-    res = _solve_start(loop, start, 0.5 * (low + high), 0.5 * (high - low), alpha_of(5.0), frequency_grid(128), 200)
-    assert not res["feasible"] and res["rounds"] == 0 and res["status"] == "phase 1 below target"
-    assert res["phase1"] and 0.0 < res["alpha"] < alpha_of(5.0)
+    starts = anneal(make_environment(p), par, start_points(np.random.default_rng(0), 4, par.n_theta, 1e-3))
+    start = starts.theta[1]
+    target = 1.1 * bench.score(p, lqg_solution(p).controller).m_d
+    same, ones, grid = (lambda u: u), np.ones(par.n_theta), frequency_grid(128)
+    with blas_threads.limited(1):  # as synthesize runs them
+        after_phase1, _ = _raise_margin(loop, start, same, ones, grid, alpha_of(target) * 1.05, 200)
+        assert loop.exact_alpha(after_phase1)[0] < alpha_of(target)
+        res = _solve_start(loop, start, np.zeros(par.n_theta), ones, alpha_of(target), grid, 200)
+    assert res["phase1"] and res["feasible"] and res["rounds"] >= 1
+    s = bench.score(p, par.controller(res["theta"], p.Ts))
+    assert s.stable and s.m_d >= target * (1 - 1e-9) and s.cost_ratio < 1.3
 
 
 @pytest.mark.parametrize("bad", [1.0, 0.5, -2.0])
