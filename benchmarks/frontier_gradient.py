@@ -5,7 +5,8 @@ SLSQP asks `methods.structured_frontier._Loop.sensitivity_peaks` for the gradien
 ``Re(u' dM_i v)`` in adjoint form, ``Re(u' dU_i x + y dB_i v + y dA_i x)`` with ``x = X v`` and
 ``y = u' Y`` (three real matrix products over all parameters and frequencies). The baseline, measured
 in the same run on the same points, is the explicit form: every ``dM_i = dU_i X + Y dB_i + Y dA_i X``
-built with `numpy.einsum`, then contracted with the singular vectors. The script prints the time per
+built (the last term as one matrix product of the outer products ``Y (x) X`` with the stacked ``dA_i``,
+the others with `numpy.einsum`), then contracted with the singular vectors. The script prints the time per
 call of each, their ratio, and the largest difference between the two gradients relative to the
 largest gradient entry.
 
@@ -42,8 +43,11 @@ def explicit_gradient(loop: _Loop, theta: np.ndarray, freqs: np.ndarray) -> np.n
     Y = np.swapaxes(np.linalg.solve(np.swapaxes(lhs, 1, 2),
                                     np.broadcast_to(Ux.T.astype(complex), (z.size, N, m))), 1, 2)
     dA, dB, dU = loop.d_parts(theta)
-    dM = (np.einsum("fan,pnq,fqb->fpab", Y, dA, X, optimize=True) + np.einsum("pan,fnb->fpab", dU, X)
-          + np.einsum("fan,pnb->fpab", Y, dB))
+    P, F = dA.shape[0], z.size
+    # Y dA_i X for every (i, f) as one product of the (F m m, N^2) outer products Y (x) X with dA.
+    YX = np.einsum("fan,fqb->fabnq", Y, X).reshape(F * m * m, N * N)
+    dM = (YX @ dA.reshape(P, N * N).T).reshape(F, m, m, P).transpose(0, 3, 1, 2)
+    dM += np.einsum("pan,fnb->fpab", dU, X) + np.einsum("fan,pnb->fpab", Y, dB)
     return np.real(np.einsum("fa,fpab,fb->fp", np.conj(U[:, :, 0]), dM, np.conj(Vh[:, 0, :])))
 
 
