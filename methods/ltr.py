@@ -21,7 +21,7 @@ the innovation ``nu = y - C xhat_{t|t-1}`` also predicts the process noise, ``E[
 with ``J = Bw S (C Pe C' + V)^-1``, which both forms add to the state prediction (so ``q = 0`` is
 LQG in either form's class).
 
-Gains come from python-control's ``dlqr`` (via `bench.kernel.lqg_solution.lqg_solution`) and ``dare``.
+Gains come from python-control's ``dare`` (`bench.kernel.riccati`, via `bench.kernel.lqg_solution.lqg_solution` for ``K``).
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import numpy as np
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError, MethodError
 from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.riccati import stabilising_dare
 from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
 from bench.toolkit.parameters import Param
 
@@ -43,8 +44,6 @@ def ltr_gains(problem: Any, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """``(K, M, J, Pe)``: the LQR gain, the current-estimator gain ``M = Pe C'(C Pe C' + V)^-1``, the
     noise-prediction gain ``J = Bw S (C Pe C' + V)^-1`` and the one-step-prediction covariance for the
     fictitious noise of the module docstring (predictor gain ``A M + J``)."""
-    import control
-
     if not (np.isfinite(q) and q >= 0):
         raise InvalidDataError("q", f"must be a finite number >= 0, got {q!r}")
     A, B, Bw, C = problem.A, problem.B, problem.Bw, problem.C
@@ -54,7 +53,7 @@ def ltr_gains(problem: Any, q: float) -> tuple[np.ndarray, np.ndarray, np.ndarra
     Wf = Wx + q2 * (B @ B.T)
     Wf = 0.5 * (Wf + Wf.T)
     try:
-        Pe, _, _ = control.dare(A.T, C.T, Wf, problem.V, Bw @ problem.S, method="scipy")
+        Pe, _ = stabilising_dare(A.T, C.T, Wf, problem.V, Bw @ problem.S)
     except Exception as exc:  # python-control raises several types for DARE failures
         raise MethodError(f"LTR: Kalman filter Riccati equation failed for q={q} ({exc})") from exc
     Pe = np.asarray(Pe)

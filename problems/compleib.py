@@ -60,6 +60,7 @@ import scipy.linalg
 import scipy.sparse
 
 from bench.kernel.errors import InvalidProblemError, UnknownNameError
+from bench.kernel.riccati import stabilising_dare
 from problems.problem import ContinuousOrigin, Problem, zoh
 
 #: The plants shipped, in COMPleib's order.
@@ -298,19 +299,20 @@ def _pose(name: str) -> tuple[Problem, Posing]:
 
 
 def _riccati_failure(problem: Problem) -> str | None:
-    """``"Q"`` if scipy's control DARE fails, ``"W"`` if the filter DARE fails, else None.
+    """``"Q"`` if the control DARE fails (`bench.kernel.riccati`, as LQG solves it), ``"W"`` if the filter
+    DARE fails, else None.
 
     The Problem's own checks are exact conditions with a tolerance; a mode within rounding of the
     unit circle can pass them and still make the symplectic pencil unsolvable in floating point.
     """
     A, B, C, Bw = problem.A, problem.B, problem.C, problem.Bw
     try:
-        scipy.linalg.solve_discrete_are(A, B, problem.Q, problem.R, s=problem.N)
+        stabilising_dare(A, B, problem.Q, problem.R, problem.N)
     except (np.linalg.LinAlgError, ValueError):
         return "Q"
     Wx = Bw @ problem.W @ Bw.T
     try:
-        scipy.linalg.solve_discrete_are(A.T, C.T, 0.5 * (Wx + Wx.T), problem.V, s=Bw @ problem.S)
+        stabilising_dare(A.T, C.T, 0.5 * (Wx + Wx.T), problem.V, Bw @ problem.S)
     except (np.linalg.LinAlgError, ValueError):
         return "W"
     return None

@@ -3,8 +3,8 @@
 ``K = (B' Pc B + R)^-1 (B' Pc A + N')`` from DARE(A, B, Q, R, N) and
 ``L = (A Pe C' + Bw S)(C Pe C' + V)^-1`` from DARE(A', C', Bw W Bw', V, Bw S) (the one-step
 predictor for noises correlated by ``S = E[w v']``); the controller is
-``xh+ = A xh + B u + L (y - C xh)``, ``u = -K xh``. Computed with python-control's ``dlqr`` and
-``dare`` (its ``dlqe`` has no cross covariance). The result is cached per problem because every
+``xh+ = A xh + B u + L (y - C xh)``, ``u = -K xh``. Computed with python-control's ``dare``
+(`bench.kernel.riccati`; its ``dlqe`` has no cross covariance). The result is cached per problem because every
 score's ``cost_ratio`` needs the optimal cost.
 """
 
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.kernel.controller import Controller
+from bench.kernel.riccati import stabilising_dare
 
 
 @dataclass(frozen=True)
@@ -49,17 +50,16 @@ _CACHE: dict[bytes, LqgSolution] = {}
 
 
 def _solve(problem: "Problem") -> LqgSolution:  # noqa: F821
-    import control
-
     if np.any(problem.D):
         raise NotImplementedError("D: the LQG method supports strictly proper plants (D = 0) only")
-    # method="scipy": the same Riccati solver whether or not the optional slycot is installed, so
-    # results (and borderline SDP cells built on them) do not depend on it.
+    # python-control's dare with method="scipy" (bench.kernel.riccati): the same Riccati solver whether
+    # or not the optional slycot is installed, so results (and borderline SDP cells built on them) do
+    # not depend on it.
     A, B, C, Bw = problem.A, problem.B, problem.C, problem.Bw
-    K, Pc, _ = control.dlqr(A, B, problem.Q, problem.R, problem.N, method="scipy")
+    Pc, K = stabilising_dare(A, B, problem.Q, problem.R, problem.N)
     Wx = Bw @ problem.W @ Bw.T
-    Pe, _, G = control.dare(A.T, C.T, 0.5 * (Wx + Wx.T), problem.V, Bw @ problem.S, method="scipy")
-    K, L = np.asarray(K), np.asarray(G).T
+    Pe, G = stabilising_dare(A.T, C.T, 0.5 * (Wx + Wx.T), problem.V, Bw @ problem.S)
+    L = G.T
     ctrl = Controller(AK=A - B @ K - L @ C, BK=L, CK=-K, dt=problem.Ts)
     innov = C @ Pe @ C.T + problem.V
     cost = float(np.trace(problem.Q @ Pe) + np.trace(Pc @ L @ innov @ L.T))
