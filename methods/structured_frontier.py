@@ -205,8 +205,8 @@ class _Loop:
         dA, dB, dU = self.d_parts(theta)
         P, F = self.par.n_theta, z.size
         # d sigma_max = Re(u' dM v) for a simple largest singular value, with dM_i = dU_i X + Y dB_i + Y dA_i X:
-        # Re(w' dU_i x + y dB_i v + y dA_i x) for x = X v, y = u' Y, w = u' (adjoint form), which for all
-        # parameters and frequencies is three real products of outer products with the stacked derivatives.
+        # Re(u' dU_i x + y dB_i v + y dA_i x) with x = X v and y = u' Y (adjoint form): for all parameters
+        # and frequencies, three real products of outer products with the stacked derivatives.
         x = np.einsum("fnb,fb->fn", X, v)
         y = np.einsum("fa,fan->fn", np.conj(u), Y)
         outer = lambda a, b: (a[:, :, None] * b[:, None, :]).reshape(F, -1).real  # noqa: E731
