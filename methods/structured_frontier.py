@@ -352,7 +352,7 @@ def _solve_start(loop: _Loop, theta0: np.ndarray, centre: np.ndarray, width: np.
     if phase1:
         # Phase 1 may stop below target (its iteration limit, or a stalled line search on a badly
         # scaled form: two-mass-spring's companion-4); the rounds below still start from its result.
-        alpha, w_peak = record(u)
+        record(u)
     for rounds in range(1, _ROUNDS + 1):
         con = _sensitivity_constraints(loop, to_theta, width, freqs, alpha_t * (1.0 + tighten))
         res = scipy.optimize.minimize(objective, u, jac=True, method="SLSQP", constraints=[con],

@@ -132,12 +132,12 @@ def test_rl_rollout_without_a_box_is_skipped_with_its_reason_and_a_clear_error_i
         m.synthesize(make_environment(p), m.resolve(p.name, {}), 0)
     row = run_cell(Cell("two-mass-spring", "rl-rollout", {}, 0))
     assert row["status"] == "skipped" and "no search box" in row["error"]
-    # a box given as parameters is honoured: the cell runs (and here fails only at its empty screen budget)
+    # a box given as parameters is honoured: the cell is run (tiny budget; ok or failed, not skipped)
     n_theta = search_form("auto", 0, p.n_inputs, p.n_outputs, p.n_states).n_theta
     box = {"box_low": (-1.0,) * n_theta, "box_high": (1.0,) * n_theta, "n_init": 1, "max_draws": 1, "episode_steps": 40,
            "burn_in": 0, "screen_episodes": 1}
     row = run_cell(Cell("two-mass-spring", "rl-rollout", box, 0))
-    assert row["status"] != "skipped"
+    assert row["status"] in ("ok", "failed")
 
 
 def test_bfgs_update_is_the_product_form_and_meets_the_secant_condition():
