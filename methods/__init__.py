@@ -31,6 +31,10 @@ def _validate(obj: Any) -> tuple[str, Method]:
             declared[key].check(f"{method.name} grid value of {key}", value)
     if not isinstance(method.series, Series):
         raise TypeError(f"{method.name}: series must be a bench.toolkit.method.Series, got {method.series!r}")
+    refines = method.series.refines
+    if refines and (refines not in method.parameters or refines in method.series.split_by):
+        raise TypeError(f"{method.name}: series.refines must name a parameter that is not in split_by, "
+                        f"got {refines!r}")
     return method.name, method
 
 

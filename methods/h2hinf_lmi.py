@@ -32,6 +32,7 @@ import numpy as np
 from bench.kernel.errors import MethodError
 from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.lti import is_schur
+from bench.kernel.margins import alpha_of, m_d_of
 from bench.kernel.scoring import score
 from bench.toolkit import lmi
 from bench.toolkit.generalized_plant import disk_channel, h2_channel, lqg_balancing
@@ -42,16 +43,6 @@ from bench.toolkit.targets import RELATIVE_TARGETS, disk_margin_target
 _SCALINGS = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
 _BALANCE = True
 _MAX_CACHE: dict[tuple[str, str], dict[str, float]] = {}
-
-
-def alpha_of(m_d: float) -> float:
-    """Disk size ``alpha = 2 (m_d - 1)/(m_d + 1)`` of the seed's symmetric gain margin ``m_d``."""
-    return 2.0 * (m_d - 1.0) / (m_d + 1.0)
-
-
-def m_d_of(alpha: float) -> float:
-    """Inverse of `alpha_of` (``inf`` for ``alpha >= 2``)."""
-    return math.inf if alpha >= 2.0 else (2.0 + alpha) / (2.0 - alpha)
 
 
 def largest_disk_margin(problem: Any, form: str = "delayed") -> dict[str, float]:

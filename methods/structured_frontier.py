@@ -62,9 +62,10 @@ import scipy.optimize
 from bench.kernel import blas_threads
 from bench.kernel.errors import MethodError
 from bench.kernel.lqg_solution import lqg_solution
-from bench.kernel.margins import sensitivity_disk_margin
+from bench.kernel.margins import alpha_of, m_d_of, sensitivity_disk_margin
 from bench.kernel.scoring import closed_loop, score
 from bench.toolkit.environment import make_environment
+from bench.toolkit.frequencies import add_peaks, frequency_grid
 from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
 from bench.toolkit.oracle import PolicyOracle
 from bench.toolkit.parameters import Param
@@ -85,26 +86,12 @@ _TIGHTEN = 1e-6
 _TIGHTEN_MAX = 1e-4
 # Phase 1 stops once the grid margin exceeds the target by this factor (room for phase 2).
 _PHASE1_SLACK = 1.05
-# Relative offsets (log frequency) of the points added around each new peak frequency.
-_CLUSTER = np.array([-0.04, -0.02, -0.01, -0.005, 0.005, 0.01, 0.02, 0.04])
 # Spectral-radius bound imposed on every iterate.
 _RHO_MAX = 1.0 - 1e-6
 # Most SLSQP re-solves per start after adding the exact peak frequency.
 _ROUNDS = 30
 # Objective returned at an unstable trial point (log J/J_lqg is O(1) to O(10) where stable).
 _UNSTABLE_F = 1e3
-
-
-def alpha_of(m_d: float) -> float:
-    """Disk size ``alpha = 2 (m_d - 1)/(m_d + 1)`` of the seed's symmetric gain margin ``m_d``."""
-    return 2.0 if math.isinf(m_d) else 2.0 * (m_d - 1.0) / (m_d + 1.0)
-
-
-def frequency_grid(n: int) -> np.ndarray:
-    """Coarse grid of normalised frequencies ``w Ts`` in ``(0, pi]``: half linear, half logarithmic."""
-    lin = np.linspace(0.0, np.pi, n // 2 + 1)[1:]
-    log = np.logspace(-3, np.log10(np.pi), n - n // 2)
-    return np.unique(np.concatenate([lin, log]))
 
 
 class _Loop:
@@ -368,10 +355,7 @@ def _solve_start(loop: _Loop, theta0: np.ndarray, centre: np.ndarray, width: np.
             # Nearly feasible (a peak between imposed frequencies, or SLSQP's own tolerance):
             # tighten by twice the shortfall as well as adding the peak.
             tighten = max(tighten, min(_TIGHTEN_MAX, 2.0 * deficit))
-        if np.min(np.abs(freqs - w_peak)) >= 1e-9:
-            # The peak and a cluster around it: the peak moves a little when SLSQP re-solves.
-            cluster = np.clip(w_peak * np.exp(_CLUSTER), 1e-6, np.pi)
-            freqs = np.unique(np.concatenate([freqs, [w_peak], cluster]))
+        freqs = add_peaks(freqs, w_peak)
     if best:
         return {**best, "feasible": True, "iterations": iterations, "rounds": rounds, "status": status,
                 "success": success, "n_freqs": int(freqs.size), "phase1": phase1}
@@ -445,7 +429,7 @@ class StructuredFrontier(ModelBasedMethod):
         if not feasible:
             best_alpha = max(r["alpha"] for r in results)
             raise MethodError(f"structured-frontier: no start reached m_d >= {target} with {par.name} "
-                              f"(best exact m_d {_m_d_of(best_alpha):.6g} over {len(results)} starts); the target "
+                              f"(best exact m_d {m_d_of(best_alpha):.6g} over {len(results)} starts); the target "
                               f"may exceed what this policy order achieves")
         best = min(feasible, key=lambda r: r["J"])
         K = par.controller(best["theta"], problem.Ts)
@@ -462,14 +446,10 @@ class StructuredFrontier(ModelBasedMethod):
             info={"theta": best["theta"].tolist(), "parametrisation": par.name, "starts_tried": len(results),
                   "stabilising_draws": int(stable.shape[0]), "n_screen": n_screen,
                   "feasible_starts": len(feasible), "cost": best["J"], "cost_ratio": best["J"] / loop.j_lqg,
-                  "m_d": _m_d_of(best["alpha"]), "alpha_target": alpha_t, "rounds": best["rounds"],
+                  "m_d": m_d_of(best["alpha"]), "alpha_target": alpha_t, "rounds": best["rounds"],
                   "slsqp_status": best["status"],
                   "start_costs": [r["J"] if r["feasible"] else None for r in results]},
         )
-
-
-def _m_d_of(alpha: float) -> float:
-    return math.inf if alpha >= 2.0 else (2.0 + alpha) / (2.0 - alpha)
 
 
 ENTRY = StructuredFrontier

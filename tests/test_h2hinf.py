@@ -7,7 +7,7 @@ import pytest
 import bench
 import methods
 import problems
-from methods.h2hinf_lmi import alpha_of, m_d_of
+from bench.kernel.margins import alpha_of, m_d_of
 
 
 def test_alpha_m_d_round_trip():

@@ -13,10 +13,12 @@ import problems
 from bench.kernel import blas_threads
 from bench.kernel.errors import InvalidDataError, MethodError
 from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.margins import alpha_of
 from bench.toolkit.environment import make_environment
+from bench.toolkit.frequencies import frequency_grid
 from bench.toolkit.policies import make
 from bench.toolkit.stabilise import anneal, start_points
-from methods.structured_frontier import _Loop, alpha_of, frequency_grid
+from methods.structured_frontier import _Loop
 
 METHOD = methods.get("structured-frontier")
 

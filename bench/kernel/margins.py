@@ -13,6 +13,7 @@ computation on one closed loop shares one Schur form of its state matrix
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,6 +62,22 @@ class DiskMargin:
     def phase_margin_deg(self) -> float:
         """Phase variation (degrees) tolerated by the disk."""
         return disk_phase_margin_deg(self.alpha, self.skew)
+
+
+def alpha_of(m_d: float) -> float:
+    """Disk size ``alpha = 2 (m_d - 1)/(m_d + 1)`` of the seed's symmetric gain margin ``m_d`` (2 for ``m_d = inf``).
+
+    Examples
+    --------
+    >>> round(alpha_of(1.2), 6), round(m_d_of(alpha_of(1.2)), 12)
+    (0.181818, 1.2)
+    """
+    return 2.0 if math.isinf(m_d) else 2.0 * (m_d - 1.0) / (m_d + 1.0)
+
+
+def m_d_of(alpha: float) -> float:
+    """Inverse of `alpha_of`: ``m_d = (2 + alpha)/(2 - alpha)`` (``inf`` for ``alpha >= 2``)."""
+    return math.inf if alpha >= 2.0 else (2.0 + alpha) / (2.0 - alpha)
 
 
 def disk_gain_range(alpha: float, skew: float = 0.0) -> tuple[float, float]:

@@ -71,6 +71,11 @@ class Series:
         ``"points"``: each row is a trial drawn as a point (the trials of a stochastic search).
     reference : bool
         The series is the problem's cost reference (LQG): listed first in tables.
+    refines : str
+        A discretisation parameter (e.g. the number of basis functions of a convex synthesis):
+        rows that differ only in it are successive approximations of one result. The trade-off
+        figure, the matched-margin table and the cross-problem profiles use the finest value
+        (the largest) of each configuration; the report's convergence table shows them all.
 
     Examples
     --------
@@ -83,6 +88,7 @@ class Series:
     split_by: tuple[str, ...] = ()
     style: SeriesStyle = "pareto"
     reference: bool = False
+    refines: str = ""
 
     def label(self, method: str, params: Mapping[str, Any]) -> str:
         """The series' label for a row of ``method`` with ``params``."""
@@ -90,9 +96,13 @@ class Series:
         return f"{method} ({', '.join(split)})" if split else method
 
     def describe(self, method: str, params: Mapping[str, Any]) -> dict[str, Any]:
-        """The JSON record stored with each row (column ``series``): label, style, split values, reference."""
-        return {"label": self.label(method, params), "style": self.style,
-                "split": {k: params[k] for k in self.split_by if k in params}, "reference": self.reference}
+        """The JSON record stored with each row (column ``series``): label, style, split values, reference
+        and, for a series with a discretisation parameter, ``refines`` (its name and this row's value)."""
+        record = {"label": self.label(method, params), "style": self.style,
+                  "split": {k: params[k] for k in self.split_by if k in params}, "reference": self.reference}
+        if self.refines and self.refines in params:
+            record["refines"] = {"name": self.refines, "value": params[self.refines]}
+        return record
 
 
 class Method:
