@@ -14,9 +14,9 @@ H-infinity constraint is semi-infinite; it is imposed on a grid (0 and ``n_freq`
 logarithmic in ``w Ts`` on ``(0, pi]``; ``n_freq = 0``: 256 for one input, 32 for several), then the controller is realised and its exact margin
 computed (`bench.kernel.margins.sensitivity_disk_margin`); while it is below target, the exact
 peak (with a cluster around it) and every local maximum above the bound on a dense grid of 4096
-points are added, and when the exact peak
-already lies on the grid (the solver's own tolerance) the bound is tightened by twice the
-shortfall (at most ``rounds`` solves). The returned controller then passes `bench.score` with
+points are added; when the exact peak already lies on the grid (the solver's own tolerance), or
+the shortfall is still below 1e-3 relative after two refinements, the bound is also tightened by
+1.5 times the shortfall or twice the previous tightening (at most 1e-3; at most ``rounds`` solves). The returned controller then passes `bench.score` with
 ``m_d >= target (1 - 1e-9)``, or the cell fails with `MethodError`.
 
 Every stable ``Q`` is a stabilising controller, so the constraint set is exactly the margin set
@@ -198,7 +198,7 @@ class YoulaFrontier(ModelBasedMethod):
             dense = np.unique(np.concatenate([[0.0], frequency_grid(_DENSE)]))
             tighten, iterations, statuses = _TIGHTEN, 0, []
             q, alpha, met = None, 0.0, False
-            for _ in range(rounds):
+            for round_ in range(rounds):
                 q, status, its = prog.solve(freqs, gamma_t * (1.0 - tighten))
                 statuses.append(status)
                 iterations += its
@@ -208,9 +208,11 @@ class YoulaFrontier(ModelBasedMethod):
                 if alpha >= alpha_t:
                     met = True
                     break
-                on_grid = np.min(np.abs(freqs - w_peak)) < 1e-9
-                if on_grid:
-                    tighten = min(_TIGHTEN_MAX, max(2.0 * tighten, 2.0 * (1.0 - alpha / alpha_t)))
+                deficit = 1.0 - alpha / alpha_t
+                if np.min(np.abs(freqs - w_peak)) < 1e-9 or (round_ >= 2 and deficit < _TIGHTEN_MAX):
+                    # the peak is already imposed (the solver's own tolerance), or still nearly met after
+                    # two refinements of the frequency set
+                    tighten = min(_TIGHTEN_MAX, max(2.0 * tighten, 1.5 * deficit))
                 bound = gamma_t * (1.0 - tighten)
                 peaks = local_maxima(dense, prog.gains(q, dense), bound)
                 freqs = add_peaks(np.unique(np.concatenate([freqs, peaks])), w_peak)

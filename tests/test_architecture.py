@@ -120,7 +120,7 @@ def test_methods_load_no_harness_or_report():
 def test_report_sections_are_declared_not_registered():
     # The report's sections are a tuple in one place; importing a module never appends to a list.
 
-    assert isinstance(document.SECTIONS, tuple) and len(document.SECTIONS) == 4
+    assert isinstance(document.SECTIONS, tuple) and len(document.SECTIONS) == 5
     for path in source_files("bench/report"):
         text = path.read_text(encoding="utf-8")
         assert "SECTIONS.append" not in text and "importlib" not in text, path.name

@@ -52,7 +52,7 @@ from bench.report.margin_tradeoff import (
     points,
     series_colours,
 )
-from bench.report.series import order_of, reference_of, series_of
+from bench.report.series import finest, order_of, reference_of, series_of
 from bench.report.tables import by_problem, markdown_table
 
 #: Values of tau at which the profile table gives ``P_s(tau)`` (``inf``: "ever", the target met at all).
@@ -391,6 +391,7 @@ def cross_problem_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
     """Report section: the problems table, one table per relative target, and the performance profiles."""
     if not rows:
         return ""
+    rows = finest(rows)  # a refined series at its finest discretisation (bench.report.convergence)
     comp = compared(rows)
     parts = ["## Across problems", ""]
     if len(comp.problems) < 2:

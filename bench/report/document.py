@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from bench.harness.provenance import now_utc
+from bench.report.convergence import convergence_section
 from bench.report.cross_problem import cross_problem_section
 from bench.report.margin_tradeoff import tradeoff_section
 from bench.report.perturbation_figures import perturbation_section
@@ -40,7 +41,8 @@ Section = Callable[[list[dict[str, Any]], Path], str]
 MANIFEST = ".lqgbench-figures.json"
 
 #: The report's sections after the header, in order.
-SECTIONS: tuple[Section, ...] = (results_section, perturbation_section, tradeoff_section, cross_problem_section)
+SECTIONS: tuple[Section, ...] = (results_section, perturbation_section, tradeoff_section, convergence_section,
+                                 cross_problem_section)
 
 
 def _distinct(rows: Sequence[dict[str, Any]], key: str) -> str:

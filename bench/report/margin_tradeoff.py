@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, NamedTuple, Sequence
 
-from bench.report.series import is_point, reference_of, series_of
+from bench.report.series import finest, is_point, reference_of, series_of
 from bench.report.tables import by_problem, markdown_table
 
 #: Margin targets of the matched-margin table, relative to the problem's LQG margin: m_d >= m_d_LQG x t.
@@ -212,6 +212,7 @@ def tradeoff_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
     """Report section: per problem, the trade-off figure, the matched-margin table and the largest margin."""
     if not rows:
         return ""
+    rows = finest(rows)  # a refined series at its finest discretisation (bench.report.convergence)
     factors = ", ".join(f"{t:g}" for t in RELATIVE_MATCHED)
     parts = ["## Cost versus disk margin", "",
              "Each point is a scored controller: disk gain margin `m_d` at the plant input against "

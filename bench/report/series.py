@@ -8,6 +8,7 @@ columns existed fall back to one series per method name, and to an unknown order
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any, Iterable
 
@@ -52,3 +53,35 @@ def order_of(rows: Iterable[dict[str, Any]]) -> int | None:
         if isinstance(v, int) and not isinstance(v, bool):
             return v
     return None
+
+
+def refinement_of(row: dict[str, Any]) -> tuple[str, Any] | None:
+    """``(name, value)`` of the row's discretisation parameter (`bench.toolkit.method.Series.refines`), or None."""
+    stored = (row.get("series") or {}).get("refines")
+    if isinstance(stored, dict) and "name" in stored:
+        return str(stored["name"]), stored.get("value")
+    return None
+
+
+def configuration_of(row: dict[str, Any], without: str) -> str:
+    """The row's problem, method, seed and parameters except ``without``, as one key (sorted JSON)."""
+    params = {k: v for k, v in sorted((row.get("params") or {}).items()) if k != without}
+    return json.dumps([row.get("problem"), row.get("method"), row.get("seed"), params], sort_keys=True, default=str)
+
+
+def finest(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows with, for a series that declares a discretisation parameter, only the rows at its largest
+    value within each configuration (`configuration_of`); other rows unchanged, order kept."""
+    rows = list(rows)
+    top: dict[str, Any] = {}
+    for r in rows:
+        ref = refinement_of(r)
+        if ref is not None and isinstance(ref[1], (int, float)):
+            key = configuration_of(r, ref[0])
+            top[key] = max(top.get(key, ref[1]), ref[1])
+    out = []
+    for r in rows:
+        ref = refinement_of(r)
+        if ref is None or not isinstance(ref[1], (int, float)) or ref[1] == top[configuration_of(r, ref[0])]:
+            out.append(r)
+    return out
