@@ -152,7 +152,7 @@ class YoulaFrontier(ModelBasedMethod):
     """Least exact LQG cost over all stabilising controllers (Youla, finite basis) with disk margin >= target."""
 
     name: ClassVar[str] = "youla-frontier"
-    series: ClassVar[Series] = Series(refines="n_basis")
+    series: ClassVar[Series] = Series(style="bound", refines="n_basis")
     summary: ClassVar[str] = "convex Youla synthesis: min exact LQG cost s.t. ||S_i - I/2|| <= 1/alpha(m_d) (Clarabel)"
     parameters: ClassVar[Mapping[str, Param]] = {
         "m_d_factor": Param(1.25, "disk-margin target as a multiple of the LQG margin m_d_LQG",

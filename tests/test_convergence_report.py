@@ -39,3 +39,22 @@ def test_the_convergence_table_lists_every_value_and_checks_monotonicity(tmp_pat
     assert lines[0] == "| m_d_factor=1.25 | 3 | 2.5 | 2.4 | yes |"
     assert "| 5 | 5.2 | skipped | no |" in lines[1]
     assert convergence_section([LQG], tmp_path) == ""
+
+
+def test_a_bound_series_is_drawn_as_the_reference_line(tmp_path: Path, monkeypatch):
+    import matplotlib.axes
+
+    from bench.report.margin_tradeoff import tradeoff_figure
+
+    calls = []
+    original = matplotlib.axes.Axes.plot
+
+    def spy(self, *args, **kwargs):
+        calls.append(kwargs)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    assert ROWS[0]["series"]["style"] == "bound"
+    assert tradeoff_figure("doyle", finest(ROWS + [LQG]), tmp_path / "t.png").exists()
+    bound = [c for c in calls if c.get("label", "").startswith("youla-frontier")]
+    assert len(bound) == 1 and bound[0]["color"] == "black" and bound[0]["linestyle"] == "--"

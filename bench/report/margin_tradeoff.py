@@ -4,7 +4,8 @@ For each problem, every scored row is a point (``m_d``, ``J / J_lqg``). Points f
 methods declare (stored with each row, `bench.toolkit.method.Series`): a ``"pareto"`` series is one
 trade-off curve (``ltr`` over ``q``, ``hinf-lmi`` over ``weight``, a frontier method over its
 target) drawn as its Pareto line; a ``"points"`` series is a set of trials (a policy search at one
-perturbation level ``b``) drawn as points. Every series has its own colour.
+perturbation level ``b``) drawn as points; a ``"bound"`` series (a synthesis over all LTI controllers)
+is the black dashed reference line. Every series has its own colour.
 
 The table gives, for each margin target, the lowest cost ratio of each series with at least that
 margin (``—`` where none). Targets are relative to the problem's own LQG margin (stored with every
@@ -47,7 +48,7 @@ def points(rows: Iterable[dict[str, Any]]) -> dict[str, list[tuple[float, float]
 
 
 def styles(rows: Iterable[dict[str, Any]]) -> dict[str, str]:
-    """``{series: style}`` (``"pareto"`` or ``"points"``) of the rows' series."""
+    """``{series: style}`` (``"pareto"``, ``"points"`` or ``"bound"``) of the rows' series."""
     return {s["label"]: s["style"] for s in map(series_of, rows)}
 
 
@@ -187,6 +188,10 @@ def tradeoff_figure(problem: str, rows: Sequence[dict[str, Any]], path: Path) ->
         style = dict(marker=markers[i % len(markers)], label=label, alpha=0.85, color=colours[i])
         if kind.get(label) == "points":
             ax.scatter(m, c, s=14, **style)
+        elif kind.get(label) == "bound":
+            # a global synthesis: the reference line every other series is read against
+            ax.plot(*zip(*lower_envelope(p)), color="black", linestyle="--", linewidth=1.6, marker="x", ms=5,
+                    label=f"{label} (all LTI controllers)", zorder=5)
         else:
             env = lower_envelope(p)
             line, = ax.plot(*zip(*env), ms=5, **style)

@@ -52,7 +52,7 @@ class Synthesis:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-SeriesStyle = Literal["pareto", "points"]
+SeriesStyle = Literal["pareto", "points", "bound"]
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,9 @@ class Series:
         frontier method, seeds).
     style : {"pareto", "points"}
         ``"pareto"``: the series is one trade-off curve (the report joins its Pareto points);
-        ``"points"``: each row is a trial drawn as a point (the trials of a stochastic search).
+        ``"points"``: each row is a trial drawn as a point (the trials of a stochastic search);
+        ``"bound"``: a trade-off curve that bounds what any controller achieves (a global synthesis),
+        drawn as the figure's reference line.
     reference : bool
         The series is the problem's cost reference (LQG): listed first in tables.
     refines : str

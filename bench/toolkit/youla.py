@@ -83,9 +83,9 @@ class Basis:
     def realisation(self) -> Realisation:
         """``(A, B, C, D)`` of the column ``Phi(z) = [phi_0;] phi_1 .. phi_N`` (state ``N``, one input).
 
-        Section ``k`` has one state ``x_k = phi_k r`` driven by ``psi_k = prod_{j<k} G_j r``, with
-        ``G_j = (1 - a_j z)/(z - a_j) = -a_j + sqrt(1 - a_j^2) x_j / psi_j``-style recursion:
-        ``psi_{k+1} = sqrt(1 - a_k^2) x_k - a_k psi_k`` and ``x_k+ = a_k x_k + sqrt(1 - a_k^2) psi_k``.
+        Section ``k`` has one state ``x_k = phi_k r``, driven by ``psi_k = prod_{j<k} G_j r`` with the
+        all-pass ``G_j = (1 - a_j z)/(z - a_j) = -a_j + (1 - a_j^2)/(z - a_j)``:
+        ``x_k+ = a_k x_k + sqrt(1 - a_k^2) psi_k`` and ``psi_{k+1} = sqrt(1 - a_k^2) x_k - a_k psi_k``.
         """
         a = np.asarray(self.poles, dtype=float)
         n = a.size
