@@ -8,8 +8,9 @@ over ``n_basis`` real-pole Takenaka-Malmquist functions the problem
     subject to sigma_max(S_i(q)(e^{j w}) - I/2) <= 1/alpha_t   for w in a frequency set,
 
 ``alpha_t = 2 (m_d - 1)/(m_d + 1)`` from the target ``m_d`` (seed: ``m_d = (2 + alpha)/(2 - alpha)``), is
-one convex program (cvxpy + Clarabel; one second-order cone per frequency for one input, one
-``2m x 2m`` singular-value bound of the real embedding per frequency for ``m`` inputs). The
+one convex program (cvxpy + Clarabel, and SCS where Clarabel fails or ends inaccurate without a
+solution; one second-order cone per frequency for one input, one ``2m x 2m`` singular-value bound of
+the real embedding per frequency for ``m`` inputs). The
 H-infinity constraint is semi-infinite; it is imposed on a grid (0 and ``n_freq`` points linear and
 logarithmic in ``w Ts`` on ``(0, pi]``; ``n_freq = 0``: 256 for one input, 32 for several), then the controller is realised and its exact margin
 computed (`bench.kernel.margins.sensitivity_disk_margin`); while it is below target, the exact
@@ -37,6 +38,7 @@ is applied.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any, ClassVar, Mapping
 
 import cvxpy as cp
@@ -74,6 +76,8 @@ _TIGHTEN_MAX = 1e-3
 # Default initial grids: one second-order cone per frequency for one input, one 4m x 4m
 # semidefinite cone per frequency for m inputs (AC1, m = 3: 2.4 s per solve at 64 frequencies).
 _N_FREQ_SISO, _N_FREQ_MIMO = 256, 32
+# Iteration limit of the SCS fallback.
+_SCS_MAX_ITERS = 100_000
 # Points of the dense grid scanned for local maxima above the bound after each solve.
 _DENSE = 4096
 
@@ -125,11 +129,23 @@ class _Program:
         prob = cp.Problem(cp.Minimize(cp.sum_squares(self.R @ q + self.c)), cons)
         try:
             lmi.run_clarabel(prob)
-        except cp.error.SolverError as exc:
-            return None, f"solver_error: {exc}", 0
-        iters = int(prob.solver_stats.num_iters or 0) if prob.solver_stats else 0
+            status = str(prob.status)
+        except cp.error.SolverError:
+            status = "solver_error"
+        iters = int(prob.solver_stats.num_iters or 0) if prob.solver_stats and status != "solver_error" else 0
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE, cp.INFEASIBLE):
+            # Clarabel fails on some semidefinite programs of plants with modes near z = 1 (UMV, DIS5);
+            # SCS (first order) then usually solves them, and the exact check below certifies the result.
+            try:
+                with warnings.catch_warnings():
+                    warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+                    prob.solve(solver=cp.SCS, eps_abs=1e-9, eps_rel=1e-9, max_iters=_SCS_MAX_ITERS)
+                status = f"clarabel {status}, scs {prob.status}"
+                iters += int(prob.solver_stats.num_iters or 0) if prob.solver_stats else 0
+            except cp.error.SolverError:
+                return None, f"clarabel {status}, scs solver_error", iters
         ok = prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and q.value is not None
-        return (np.asarray(q.value, dtype=float) if ok else None), str(prob.status), iters
+        return (np.asarray(q.value, dtype=float) if ok else None), status, iters
 
     def controller(self, q: np.ndarray) -> Any:
         P = self.problem
@@ -167,7 +183,7 @@ class YoulaFrontier(ModelBasedMethod):
                            "32 for several)", low=0),
         "rounds": Param(20, "most convex solves while refining the frequency set", low=1),
     }
-    grid: ClassVar[Mapping[str, Any]] = {"m_d_factor": RELATIVE_TARGETS, "n_basis": (4, 8, 16, 32)}
+    grid: ClassVar[Mapping[str, Any]] = {"m_d_factor": RELATIVE_TARGETS, "n_basis": (4, 8, 16, 32, 64)}
     stochastic: ClassVar[bool] = False
 
     def supports(self, spec: Any, params: Mapping[str, Any] | None = None) -> str | None:

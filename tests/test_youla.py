@@ -165,3 +165,19 @@ def test_local_maxima_above_a_bound():
     w = np.linspace(0, 1, 11)
     g = np.array([3, 1, 2, 1, 0, 5, 0, 1, 1, 0, 2.5])
     assert local_maxima(w, g, 2.0).tolist() == [0.0, 0.5, 1.0]
+
+
+def test_when_clarabel_fails_scs_solves_and_the_exact_check_still_decides(monkeypatch):
+    import cvxpy as cp
+
+    from bench.toolkit import lmi
+
+    def failing(problem):
+        raise cp.error.SolverError("Solver 'CLARABEL' failed.")
+
+    monkeypatch.setattr(lmi, "run_clarabel", failing)
+    P = problems.get("doyle")
+    syn = METHOD.synthesize(P, _params(m_d=1.2, n_basis=8), 0)
+    assert syn.solver_status.startswith("clarabel solver_error, scs optimal")
+    s = bench.score(P, syn.controller)
+    assert s.m_d >= 1.2 * (1 - 1e-9) and s.cost_ratio == pytest.approx(2.062, rel=2e-3)  # Clarabel's: 2.0616
