@@ -23,12 +23,13 @@ LQG = {"problem": "doyle", "method": "lqg", "seed": 0, "params": {}, "status": "
        "cost_ratio": 1.0, "m_d": 1.0007, "series": {"label": "lqg", "reference": True}}
 
 
-def test_the_trade_off_sections_see_only_the_finest_value_of_each_configuration():
+def test_the_trade_off_sections_see_only_the_finest_scored_value_of_each_configuration():
     kept = finest(ROWS + [LQG])
+    # at m_d_factor 1.5 the finest cell was skipped: the finest scored one (n_basis = 8) stays in view
     assert [(r["params"]["n_basis"], r["params"]["m_d_factor"]) for r in kept if r["method"] != "lqg"] == \
-        [(16, 1.25), (16, 1.5)]
+        [(16, 1.25), (8, 1.5)]
     assert LQG in kept
-    assert points(kept)["youla-frontier"] == [(1.3, 2.4)]  # the skipped finest row is not a point
+    assert points(kept)["youla-frontier"] == [(1.3, 2.4), (1.3, 5.2)]
 
 
 def test_the_convergence_table_lists_every_value_and_checks_monotonicity(tmp_path: Path):
@@ -58,3 +59,11 @@ def test_a_bound_series_is_drawn_as_the_reference_line(tmp_path: Path, monkeypat
     assert tradeoff_figure("doyle", finest(ROWS + [LQG]), tmp_path / "t.png").exists()
     bound = [c for c in calls if c.get("label", "").startswith("youla-frontier")]
     assert len(bound) == 1 and bound[0]["color"] == "black" and bound[0]["linestyle"] == "--"
+
+
+def test_the_matched_table_lists_a_bound_series_first():
+    from bench.report.margin_tradeoff import matched_table
+
+    other = dict(_row(16, 1.25, 2.0), method="a-method", series={"label": "a-method", "style": "pareto"})
+    body = matched_table(finest(ROWS + [other]), [1.2])
+    assert [b[0] for b in body] == ["youla-frontier", "a-method"]

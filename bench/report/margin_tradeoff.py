@@ -132,13 +132,15 @@ def matched_table(rows: Iterable[dict[str, Any]], levels: Sequence[float] | None
     -------
     list of list of str
         ``[series, cell per level]``: the lowest cost ratio (4 significant digits) of the series'
-        points with ``m_d >= level``, ``"—"`` where none.
+        points with ``m_d >= level``, ``"—"`` where none; a ``"bound"`` series first, then by label.
     """
     rows = list(rows)
     if levels is None:
         levels = matched_targets(rows).levels
     body = []
-    for label, pts in points(rows).items():
+    kind = styles(rows)
+    # a bound series (a synthesis over all LTI controllers) first: the line the others are read against
+    for label, pts in sorted(points(rows).items(), key=lambda item: (kind.get(item[0]) != "bound", item[0])):
         cells = [label]
         for m in levels:
             v = best_at_margin(pts, m)

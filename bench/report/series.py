@@ -70,18 +70,22 @@ def configuration_of(row: dict[str, Any], without: str) -> str:
 
 
 def finest(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The rows with, for a series that declares a discretisation parameter, only the rows at its largest
-    value within each configuration (`configuration_of`); other rows unchanged, order kept."""
+    """The rows with, for a series that declares a discretisation parameter, only the scored rows
+    (`is_point`) at the largest value that produced one within each configuration (`configuration_of`):
+    a finer cell that was skipped or failed leaves the coarser result in view. Other rows unchanged,
+    order kept."""
     rows = list(rows)
     top: dict[str, Any] = {}
     for r in rows:
         ref = refinement_of(r)
-        if ref is not None and isinstance(ref[1], (int, float)):
+        if ref is not None and isinstance(ref[1], (int, float)) and is_point(r):
             key = configuration_of(r, ref[0])
             top[key] = max(top.get(key, ref[1]), ref[1])
     out = []
     for r in rows:
         ref = refinement_of(r)
-        if ref is None or not isinstance(ref[1], (int, float)) or ref[1] == top[configuration_of(r, ref[0])]:
+        if ref is None or not isinstance(ref[1], (int, float)):
+            out.append(r)
+        elif is_point(r) and ref[1] == top.get(configuration_of(r, ref[0])):
             out.append(r)
     return out

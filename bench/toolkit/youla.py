@@ -47,7 +47,7 @@ import scipy.linalg
 
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError
-from bench.kernel.lti import freqresp, is_schur
+from bench.kernel.lti import dlyap, freqresp, is_schur
 from bench.toolkit.generalized_plant import GeneralizedPlant
 
 Realisation = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
@@ -227,7 +227,7 @@ def h2_quadratic(maps: YoulaMaps, basis: Basis) -> QuadraticCost:
     """The exact quadratic ``||T1 + T2 Q T3||_2^2`` in the basis coefficients ``q``.
 
     The input Gram matrix ``D'D + B' Wo B`` of ``[G, vec T1]`` (``Wo = A' Wo A + C'C``, one
-    discrete Lyapunov solve, `scipy.linalg.solve_discrete_lyapunov`) has the blocks
+    discrete Lyapunov solve, `bench.kernel.lti.dlyap`) has the blocks
     ``[[H, d], [d', j0]]``: ``H_ab = <G_a, G_b>`` and ``d_a = <G_a, vec T1>`` (H2 inner products,
     ``sum_t g_a(t)' g_b(t)`` of the impulse responses).
     """
@@ -237,8 +237,8 @@ def h2_quadratic(maps: YoulaMaps, basis: Basis) -> QuadraticCost:
     B = scipy.linalg.block_diag(G[1], F[1])
     C = np.hstack([G[2], F[2]])
     D = np.hstack([G[3], F[3]])
-    Wo = scipy.linalg.solve_discrete_lyapunov(A.T, C.T @ C)
-    gram = D.T @ D + B.T @ (0.5 * (Wo + Wo.T)) @ B
+    Wo = dlyap(A.T, C.T @ C)
+    gram = D.T @ D + B.T @ Wo @ B
     gram = 0.5 * (gram + gram.T)
     return QuadraticCost(j0=float(gram[-1, -1]), d=gram[:-1, -1].copy(), H=gram[:-1, :-1].copy())
 
