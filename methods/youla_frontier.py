@@ -175,12 +175,11 @@ class YoulaFrontier(ModelBasedMethod):
                             low=1.0, low_open=True),
         "m_d": Param(0.0, "absolute target (0: relative); replaces the m_d_factor grid",
                      low=0.0, high=math.inf, supersedes=("m_d_factor",)),
-        "n_basis": Param(16, "basis functions of the Youla parameter Q (controller order n + n_basis p)", low=1),
-        "poles": Param((), "basis poles in [0, 1), cycled (empty: 4 time constants up to the slowest LQG mode)"),
-        "form": Param("delayed", "controller form: delayed (Q strictly proper, DK = 0) or current (Q_0 free)",
+        "n_basis": Param(16, "basis functions of Q (controller order n + n_basis p)", low=1),
+        "poles": Param((), "basis poles in [0, 1), cycled (empty: 4 up to the slowest LQG mode)"),
+        "form": Param("delayed", "delayed (Q strictly proper, DK = 0) or current (Q_0 free)",
                       choices=lmi.FORMS),
-        "n_freq": Param(0, "frequencies of the initial constraint grid on [0, pi] (0: 256 for one input, "
-                           "32 for several)", low=0),
+        "n_freq": Param(0, "initial constraint grid on [0, pi] (0: 256 for one input, 32 for several)", low=0),
         "rounds": Param(20, "most convex solves while refining the frequency set", low=1),
     }
     grid: ClassVar[Mapping[str, Any]] = {"m_d_factor": RELATIVE_TARGETS, "n_basis": (4, 8, 16, 32, 64)}
