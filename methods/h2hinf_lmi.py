@@ -38,7 +38,11 @@ from bench.toolkit import lmi
 from bench.toolkit.generalized_plant import disk_channel, h2_channel, lqg_balancing
 from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
 from bench.toolkit.parameters import Param
-from bench.toolkit.targets import RELATIVE_TARGETS, disk_margin_target
+from bench.toolkit.targets import (
+    RELATIVE_TARGETS,
+    TARGET_PARAMETERS,
+    disk_margin_target,
+)
 
 _SCALINGS = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
 _BALANCE = True
@@ -83,10 +87,7 @@ class H2HinfLmi(ModelBasedMethod):
     series: ClassVar[Series] = Series(split_by=("form",))
     summary: ClassVar[str] = "mixed H2/H-inf LMI: min LQG cost bound s.t. ||S_i - I/2|| <= 1/alpha(m_d target)"
     parameters: ClassVar[Mapping[str, Param]] = {
-        "m_d_factor": Param(1.25, "disk-margin target as a multiple of the LQG margin m_d_LQG",
-                            low=1.0, low_open=True),
-        "m_d": Param(0.0, "absolute target (0: relative); replaces the m_d_factor grid",
-                     low=0.0, high=math.inf, supersedes=("m_d_factor",)),
+        **TARGET_PARAMETERS,
         "form": Param("delayed", "controller form: delayed (DK = 0) or current (DK free)", choices=lmi.FORMS),
     }
     grid: ClassVar[Mapping[str, Any]] = {"m_d_factor": RELATIVE_TARGETS}

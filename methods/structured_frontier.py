@@ -78,7 +78,11 @@ from bench.toolkit.policies import (
     search_form,
 )
 from bench.toolkit.stabilise import anneal, start_points
-from bench.toolkit.targets import RELATIVE_TARGETS, disk_margin_target
+from bench.toolkit.targets import (
+    RELATIVE_TARGETS,
+    TARGET_PARAMETERS,
+    disk_margin_target,
+)
 
 # Tightening of the constraint relative to the target (absorbs SLSQP's feasibility tolerance).
 _TIGHTEN = 1e-6
@@ -373,10 +377,7 @@ class StructuredFrontier(ModelBasedMethod):
     series: ClassVar[Series] = Series()
     summary: ClassVar[str] = "rl-search's fixed-order policy form: min exact LQG cost s.t. disk margin >= m_d (SLSQP)"
     parameters: ClassVar[Mapping[str, Param]] = {
-        "m_d_factor": Param(1.25, "disk-margin target as a multiple of the LQG margin m_d_LQG",
-                            low=1.0, low_open=True),
-        "m_d": Param(0.0, "absolute target (0: relative); replaces the m_d_factor grid",
-                     low=0.0, high=math.inf, supersedes=("m_d_factor",)),
+        **TARGET_PARAMETERS,
         "n_starts": Param(4, "SLSQP starts (the first stabilising draws)", low=1),
         "n_screen": Param(10000, "policies drawn uniformly in the box and screened for stability", low=1),
         "order": Param(0, "controller order (0: full order n if n <= 10, else 4)", low=0),

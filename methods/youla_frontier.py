@@ -37,7 +37,6 @@ is applied.
 
 from __future__ import annotations
 
-import math
 import warnings
 from typing import Any, ClassVar, Mapping
 
@@ -60,7 +59,11 @@ from bench.toolkit.method import (
     order_limit,
 )
 from bench.toolkit.parameters import Param
-from bench.toolkit.targets import RELATIVE_TARGETS, disk_margin_target
+from bench.toolkit.targets import (
+    RELATIVE_TARGETS,
+    TARGET_PARAMETERS,
+    disk_margin_target,
+)
 
 #: Number of automatic basis time constants (see the module docstring).
 AUTO_POLES = 4
@@ -171,10 +174,7 @@ class YoulaFrontier(ModelBasedMethod):
     series: ClassVar[Series] = Series(style="bound", refines="n_basis")
     summary: ClassVar[str] = "convex Youla synthesis: min exact LQG cost s.t. ||S_i - I/2|| <= 1/alpha(m_d) (Clarabel)"
     parameters: ClassVar[Mapping[str, Param]] = {
-        "m_d_factor": Param(1.25, "disk-margin target as a multiple of the LQG margin m_d_LQG",
-                            low=1.0, low_open=True),
-        "m_d": Param(0.0, "absolute target (0: relative); replaces the m_d_factor grid",
-                     low=0.0, high=math.inf, supersedes=("m_d_factor",)),
+        **TARGET_PARAMETERS,
         "n_basis": Param(16, "basis functions of Q (controller order n + n_basis p)", low=1),
         "poles": Param((), "basis poles in [0, 1), cycled (empty: 4 up to the slowest LQG mode)"),
         "form": Param("delayed", "delayed (Q strictly proper, DK = 0) or current (Q_0 free)",

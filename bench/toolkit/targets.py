@@ -13,9 +13,17 @@ from typing import Any
 
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.scoring import lqg_reference
+from bench.toolkit.parameters import Param
 
 #: The relative targets the frontier methods sweep by default (also the report's matched levels).
 RELATIVE_TARGETS: tuple[float, ...] = (1.1, 1.25, 1.5, 2.0)
+
+#: The target parameters every frontier method declares, resolved by `disk_margin_target`.
+TARGET_PARAMETERS: dict[str, Param] = {
+    "m_d_factor": Param(1.25, "disk-margin target as a multiple of the LQG margin m_d_LQG", low=1.0, low_open=True),
+    "m_d": Param(0.0, "absolute target (0: relative); replaces the m_d_factor grid",
+                 low=0.0, high=math.inf, supersedes=("m_d_factor",)),
+}
 
 
 def disk_margin_target(problem: Any, m_d: float, m_d_factor: float) -> float:
