@@ -74,7 +74,8 @@ MAX_PLANT_ORDER = 20
 MAX_MIMO_COEFFICIENTS = 72
 # Initial relative tightening of the bound (absorbs the conic solver's feasibility tolerance).
 _TIGHTEN = 1e-7
-# Largest relative tightening used when the exact peak lies on the grid and still exceeds the bound.
+# Largest relative tightening of the bound (when the exact peak is already imposed, or the shortfall
+# persists after two refinements of the frequency set).
 _TIGHTEN_MAX = 1e-3
 # Default initial grids: one second-order cone per frequency for one input, one 4m x 4m
 # semidefinite cone per frequency for m inputs (AC1, m = 3: 2.4 s per solve at 64 frequencies).
@@ -107,10 +108,10 @@ class _Program:
     def __init__(self, problem: Any, basis: youla.Basis) -> None:
         self.problem, self.basis = problem, basis
         sol = lqg_solution(problem)
-        self.K, self.L, self.j_lqg = sol.K, sol.L, sol.cost
+        self.K, self.L = sol.K, sol.L
         quad = youla.h2_quadratic(youla.youla_maps(h2_channel(problem), sol.K, sol.L), basis)
         self.cost = youla.QuadraticCost(quad.j0 / sol.cost, quad.d / sol.cost, quad.H / sol.cost)
-        self.R, self.c, self.floor = self.cost.least_squares()
+        self.R, self.c, _ = self.cost.least_squares()
         self.disk = youla.youla_maps(disk_channel(problem), sol.K, sol.L)
         self.m = problem.n_inputs
 
@@ -160,10 +161,10 @@ class _Program:
         dm = sensitivity_disk_margin(*input_sensitivity(cl), self.problem.Ts)
         return float(dm.alpha), float(dm.frequency) * self.problem.Ts
 
-    def gains(self, q: np.ndarray, freqs: np.ndarray) -> np.ndarray:
-        """``sigma_max(S_i - I/2)`` at ``freqs`` from the affine map."""
-        a, M = youla.frequency_coefficients(self.disk, self.basis, freqs)
-        vals = (a + M @ q).reshape(freqs.size, self.m, self.m, order="F")
+    def gains(self, q: np.ndarray, coefficients: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """``sigma_max(S_i - I/2)`` from the affine map's ``coefficients`` (`youla.frequency_coefficients`)."""
+        a, M = coefficients
+        vals = (a + M @ q).reshape(a.shape[0], self.m, self.m, order="F")
         return np.linalg.norm(vals, ord=2, axis=(1, 2))
 
 
@@ -211,6 +212,7 @@ class YoulaFrontier(ModelBasedMethod):
             prog = _Program(problem, basis_of(problem, n_basis, poles, params["form"]))
             freqs = np.unique(np.concatenate([[0.0], frequency_grid(n_freq)]))
             dense = np.unique(np.concatenate([[0.0], frequency_grid(_DENSE)]))
+            dense_coefficients = youla.frequency_coefficients(prog.disk, prog.basis, dense)  # once, not per round
             tighten, iterations, statuses = _TIGHTEN, 0, []
             q, alpha, met = None, 0.0, False
             for round_ in range(rounds):
@@ -229,7 +231,7 @@ class YoulaFrontier(ModelBasedMethod):
                     # two refinements of the frequency set
                     tighten = min(_TIGHTEN_MAX, max(2.0 * tighten, 1.5 * deficit))
                 bound = gamma_t * (1.0 - tighten)
-                peaks = local_maxima(dense, prog.gains(q, dense), bound)
+                peaks = local_maxima(dense, prog.gains(q, dense_coefficients), bound)
                 freqs = add_peaks(np.unique(np.concatenate([freqs, peaks])), w_peak)
         if q is None:
             raise MethodError(f"youla-frontier: the convex program ended '{statuses[-1]}' for m_d >= {target:.6g} "
@@ -246,7 +248,7 @@ class YoulaFrontier(ModelBasedMethod):
             controller=K, iterations=iterations, converged=statuses[-1] == cp.OPTIMAL,
             solver_status=f"{statuses[-1]} ({len(statuses)} solves, {freqs.size} frequencies)",
             info={"m_d_target": target, "alpha_target": alpha_t, "n_basis": n_basis,
-                  "poles": list(prog.basis.poles[:min(n_basis, AUTO_POLES if not poles else len(poles))]),
+                  "poles": sorted(set(prog.basis.poles)),
                   "form": params["form"], "cost_ratio_model": prog.cost(q), "solves": len(statuses),
                   "statuses": statuses, "n_freqs": int(freqs.size), "tightening": tighten,
                   "controller_order": K.order},
