@@ -86,8 +86,11 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     problems = runner.parse_names(args.problems)
     methods = runner.parse_names(args.methods)
     seeds = runner.parse_seeds(args.seeds) if args.seeds is not None else None
+    notes: list[str] = []
     cells = runner.plan(suite.entries, problems=problems, methods=methods, seeds=seeds, params=overrides,
-                        suite=suite.name)
+                        suite=suite.name, notes=notes)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
     if not cells:
         raise InvalidDataError("run", f"suite {suite.name!r} with these filters selects no cells")
     timeout = None if args.timeout == 0 else args.timeout
@@ -271,8 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", parents=[common, filters], help="compute cells (resumes; default: the quick suite)")
     run.add_argument("--suite", default="quick", help="suite to run (see `list`; default quick)")
     run.add_argument("--seeds", metavar="0-4|0,2,5", help="seeds (replace the suite's seeds)")
-    run.add_argument("--param", action="append", metavar="NAME=V1,V2",
-                     help="sweep a parameter of the selected methods that have it (repeatable)")
+    run.add_argument("--param", action="append", metavar="[PROBLEM:]NAME=V1,V2",
+                     help="sweep a parameter of the selected methods that have it; PROBLEM:NAME on that "
+                          "problem only (repeatable)")
     run.add_argument("--jobs", type=_positive_int, default=None, help="worker processes (default: all cores)")
     run.add_argument("--timeout", type=_seconds, default=DEFAULT_TIMEOUT_S,
                      help=f"per-cell timeout in seconds (default {DEFAULT_TIMEOUT_S:g}; 0 = none)")

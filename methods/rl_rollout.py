@@ -38,8 +38,8 @@ block test), up to ``max_draws`` per search, in vectorised batches.
 Input perturbation ``Delta = 1 + U[-b_i, b_i]`` (seed Section III-C) is drawn per episode by the
 method (passed to the rollout as ``input_gain``), the first episode of each evaluation nominal
 as in ``rl-search``; a candidate step whose nominal episode diverged is never taken.
-A box is required: on a problem without one (every problem but the seed's Doyle and flexible
-examples, unless ``box_low`` and ``box_high`` are given) the cell is skipped with that reason
+A box is required: on a problem that carries none (`problems.Problem`'s ``settings``: the seed's Doyle
+and flexible examples do; elsewhere give ``box_low`` and ``box_high``) the cell is skipped with that reason
 (`supports`), since the method has no rollout-only
 way to find a first stabilising policy (``rl-search`` anneals the discount, which needs the
 discounted cost; a rollout estimate of it is not built).
@@ -63,7 +63,6 @@ from bench.toolkit.policies import (
     KINDS,
     policy_search_limit,
     search_box,
-    search_defaults,
     search_form,
 )
 
@@ -108,13 +107,9 @@ class RlRollout(ModelFreeMethod):
     def supports(self, spec: Any, params: Mapping[str, Any] | None = None) -> str | None:
         limit = policy_search_limit(spec.n_states)
         if limit is None and params is not None and not tuple(params["box_low"]) and not tuple(params["box_high"]):
-            return (f"{spec.name} has no search box (box_low, box_high), and rl-rollout has no rollout-only way to "
-                    f"find a first stabilising policy without one")
+            return ("the problem sets no search box (box_low, box_high), and rl-rollout has no rollout-only way "
+                    "to find a first stabilising policy without one")
         return limit
-
-    def defaults_for(self, problem_name: str) -> dict[str, Any]:
-        # the same policy form and search box as rl-search (the seed's, where it gives one)
-        return search_defaults(problem_name)
 
     def synthesize(self, env: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
         params = self.validate(params)  # kinds and ranges of the declarations above
@@ -123,8 +118,8 @@ class RlRollout(ModelFreeMethod):
         par = search_form(params["parametrisation"], params["order"], m, p, spec.n_states)
         box = search_box(params["box_low"], params["box_high"], par)
         if box is None:
-            raise MethodError(f"rl-rollout: {spec.name} has no search box (box_low, box_high), and this method has no "
-                              f"rollout-only way to find a first stabilising policy without one")
+            raise MethodError("rl-rollout: no search box (box_low, box_high), and this method has no rollout-only "
+                              "way to find a first stabilising policy without one")
         low, high = box
         level = PerturbationLevel.of(params["b"], m)  # one level per input channel
         levels = level.levels

@@ -4,7 +4,7 @@ Model-free: the method sees only the `bench.toolkit.environment.Environment` (si
 exact cost/gradient oracle ``env.policy_cost``); it never imports ``problems``.
 
 Algorithm (Venkataraman & Seiler, Algorithm 1, vectorised across initialisations)
-1. With a box ``H = [box_low, box_high]`` (the seed's problems, `bench.toolkit.policies.SEED_SEARCH`):
+1. With a box ``H = [box_low, box_high]`` (the seed's problems carry theirs, `problems.Problem`'s ``settings``):
    draw ``n_init`` parameter vectors uniformly in ``H`` with ``numpy.random.default_rng(seed)``.
    The training objective is the expected cost over the perturbed plants of a draw, which is
    infinite unless the policy stabilises every one of them (an expectation over ``Delta`` is finite
@@ -63,13 +63,10 @@ from bench.toolkit.policies import (
     KINDS,
     policy_search_limit,
     search_box,
-    search_defaults,
     search_form,
 )
 from bench.toolkit.stabilise import anneal, expected_cost, start_points
 
-# The seed's step sizes for its two problems (forms and boxes: `bench.toolkit.policies.SEED_SEARCH`).
-_SEED_STEP = {"doyle": 1e-6, "flexible": 1e-2}
 # Chains and gradient steps for problems without a seed box (each chain is annealed to a stabilising
 # policy first, so it starts far from the optimum: on boeing747-lateral 100 steps end at 8.8 x J_LQG,
 # 1000 at 1.8 x; 500 keeps an order-10 plant at b = 0.4 near 15 s, docs/rl-search.md).
@@ -114,9 +111,10 @@ class RlSearch(ModelFreeMethod):
     def supports(self, spec: Any) -> str | None:
         return policy_search_limit(spec.n_states)
 
-    def defaults_for(self, problem_name: str) -> dict[str, Any]:
-        if problem_name in _SEED_STEP:
-            return {**search_defaults(problem_name), "step": _SEED_STEP[problem_name]}
+    def defaults_for(self, settings: Mapping[str, Any]) -> dict[str, Any]:
+        # A problem without its own search box is searched from annealed chains: fewer, longer runs.
+        if tuple(settings.get("box_low", ())) or tuple(settings.get("box_high", ())):
+            return {}
         return {"n_init": _ANNEAL_CHAINS, "n_steps": _ANNEAL_N_STEPS}
 
     # ------------------------------------------------------------------ synthesis

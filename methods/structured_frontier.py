@@ -74,7 +74,6 @@ from bench.toolkit.policies import (
     Parametrisation,
     policy_search_limit,
     search_box,
-    search_defaults,
     search_form,
 )
 from bench.toolkit.stabilise import anneal, start_points
@@ -393,10 +392,6 @@ class StructuredFrontier(ModelBasedMethod):
 
     def supports(self, spec: Any) -> str | None:
         return policy_search_limit(spec.n_states)
-
-    def defaults_for(self, problem_name: str) -> dict[str, Any]:
-        # rl-search's per-problem policy form and box (not its step size).
-        return search_defaults(problem_name)
 
     def synthesize(self, problem: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
         params = self.validate(params)  # kinds and ranges of the declarations above

@@ -22,7 +22,15 @@ def _validate(obj: Any) -> tuple[str, Problem]:
     return problem.name, problem
 
 
-_REGISTRY: Registry[Problem] = Registry("problem", "problems.catalog", "lqgbench.problems", _validate)
+def _validate_lazy(obj: Any) -> tuple[str, Problem]:
+    name, problem = _validate(obj)
+    if problem.settings:  # settings are read before a lazy entry is built (`settings`), so it has none
+        raise TypeError(f"problem {name!r} is declared lazily (ENTRIES) and cannot carry settings")
+    return name, problem
+
+
+_REGISTRY: Registry[Problem] = Registry("problem", "problems.catalog", "lqgbench.problems", _validate,
+                                        _validate_lazy)
 
 
 def get(name: str) -> Problem:
@@ -34,6 +42,13 @@ def get(name: str) -> Problem:
         If no problem has that name (the message lists the known ones).
     """
     return _REGISTRY.get(name)
+
+
+def settings(name: str) -> dict[str, dict[str, Any]]:
+    """The method settings problem ``name`` carries (`Problem`'s ``settings``), without building a problem
+    that is declared lazily: a family of lazily built problems (the COMPleib plants) carries none."""
+    problem = _REGISTRY.built(name)
+    return {} if problem is None else {scope: dict(values) for scope, values in problem.settings.items()}
 
 
 def names() -> list[str]:
@@ -51,4 +66,4 @@ def registry() -> Registry[Problem]:
     return _REGISTRY
 
 
-__all__ = ["ContinuousOrigin", "Problem", "broken", "get", "names", "registry", "zoh"]
+__all__ = ["ContinuousOrigin", "Problem", "broken", "get", "names", "registry", "settings", "zoh"]

@@ -89,6 +89,14 @@ class Problem:
         as printed in the cited source.
     notes : str
         Choices made here (noise and cost data) and why.
+    settings : mapping
+        Method settings this problem carries for itself (configuration, not model data): scope ->
+        ``{parameter: value}``. Scope ``"*"`` applies to every method that declares the parameter
+        (a policy form, a search box); a method's name scopes to that method alone (a step size),
+        and every parameter named there must be one that method declares. The harness applies
+        them before a cell runs, so no method looks a problem up by name: a method's declared
+        defaults < these settings < suite values < ``--param NAME=V`` < ``--param PROBLEM:NAME=V``.
+        Values must be JSON values (numbers, strings, booleans, lists or tuples of them).
 
     Raises
     ------
@@ -124,11 +132,13 @@ class Problem:
     origin: ContinuousOrigin | None = None
     reference: Mapping[str, Any] = field(default_factory=dict)
     notes: str = ""
+    settings: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         err = InvalidProblemError
         if not isinstance(self.name, str) or not self.name:
             raise err("name", "must be a non-empty string")
+        object.__setattr__(self, "settings", _checked_settings(self.settings))
         A = as_matrix(self.A, "A", error=err)
         n = A.shape[0]
         if A.shape[1] != n:
@@ -237,6 +247,44 @@ class Problem:
         Ad, Bd, Bwd = zoh(Ac, Bc, Bwc, Ts)
         return cls(name=name, A=Ad, B=Bd, Bw=Bwd, C=Cc, Q=Q, R=R, W=W, V=V, Ts=Ts,
                    origin=origin, **metadata)
+
+
+#: The scope of a setting that applies to every method declaring the parameter.
+ANY_METHOD = "*"
+
+
+def _setting_value(value: Any, where: str) -> Any:
+    """A JSON value (tuples for lists, so settings stay hashable-friendly and immutable)."""
+    if isinstance(value, (bool, int, float, str)) or value is None:
+        if isinstance(value, float) and not np.isfinite(value):
+            raise InvalidProblemError(where, f"must be finite, got {value!r}")
+        return value
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return tuple(_setting_value(v.item() if isinstance(v, np.generic) else v, where) for v in value)
+    if isinstance(value, np.generic):
+        return _setting_value(value.item(), where)
+    raise InvalidProblemError(where, f"must be a number, string, boolean or a list of them, got "
+                                     f"{type(value).__name__}")
+
+
+def _checked_settings(settings: Any) -> dict[str, dict[str, Any]]:
+    """``settings`` validated: scope -> {parameter name: JSON value} (`Problem`'s ``settings``)."""
+    if not isinstance(settings, Mapping):
+        raise InvalidProblemError("settings", f"must be a mapping of scope to {{parameter: value}}, got "
+                                              f"{type(settings).__name__}")
+    out: dict[str, dict[str, Any]] = {}
+    for scope, values in settings.items():
+        if not isinstance(scope, str) or not scope:
+            raise InvalidProblemError("settings", f"scope must be {ANY_METHOD!r} or a method name, got {scope!r}")
+        if not isinstance(values, Mapping):
+            raise InvalidProblemError(f"settings[{scope!r}]", f"must be a mapping of parameter to value, got "
+                                                              f"{type(values).__name__}")
+        out[scope] = {}
+        for key, value in values.items():
+            if not isinstance(key, str) or not key:
+                raise InvalidProblemError(f"settings[{scope!r}]", f"parameter names must be strings, got {key!r}")
+            out[scope][key] = _setting_value(value, f"settings[{scope!r}][{key!r}]")
+    return out
 
 
 def zoh(Ac: np.ndarray, Bc: np.ndarray, Bwc: np.ndarray, Ts: float) -> tuple[np.ndarray, ...]:

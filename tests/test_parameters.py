@@ -12,6 +12,7 @@ import methods
 import problems
 from bench.cli import main
 from bench.harness import runner, suites
+from bench.harness.runner import resolve
 from bench.kernel.errors import InvalidDataError, UnknownNameError
 from bench.toolkit.method import ModelBasedMethod, Synthesis
 from bench.toolkit.parameters import Param, as_param
@@ -131,7 +132,7 @@ def test_every_builtin_parameter_is_declared_with_a_meaning_and_a_valid_default(
 def test_every_per_problem_default_passes_its_declaration():
     for m in _all_methods():
         for problem in problems.names():
-            resolved = m.resolve(problem)
+            resolved = resolve(m, problem)
             assert m.validate(resolved).keys() == resolved.keys(), (m.name, problem)
 
 
@@ -139,7 +140,7 @@ def test_defaults_keep_their_exact_types():
     rl = methods.get("rl-search")
     d = rl.defaults()
     assert d["box_low"] == () and type(d["n_init"]) is int and d["n_init"] == 10000 and d["step"] == 1e-6
-    assert rl.resolve("doyle")["box_low"] == (-0.2, -0.2, -40.0, 0.0)
+    assert resolve(rl, "doyle")["box_low"] == (-0.2, -0.2, -40.0, 0.0)
 
 
 def test_validate_normalises_and_rejects_unknown_names():
@@ -235,8 +236,8 @@ class _PlainDefaults(ModelBasedMethod):
 
 def test_old_style_plain_defaults_still_work():
     m = _PlainDefaults()
-    assert m.resolve("doyle") == {"q": 10.0, "k": 3, "flag": False, "label": "x", "box": (), "extra": None}
-    assert m.resolve("doyle", {"q": 2.0})["q"] == 2.0
+    assert resolve(m, "doyle") == {"q": 10.0, "k": 3, "flag": False, "label": "x", "box": (), "extra": None}
+    assert resolve(m, "doyle", {"q": 2.0})["q"] == 2.0
     assert m.coerce("q", "2") == 2.0 and isinstance(m.coerce("q", "2"), float)
     assert m.coerce("k", "1e2") == 100 and m.coerce("flag", "yes") is True and m.coerce("label", "y") == "y"
     assert m.coerce("box", "1;2") == (1.0, 2.0) and m.coerce("extra", "[1]") == [1]
@@ -244,7 +245,7 @@ def test_old_style_plain_defaults_still_work():
         m.coerce("k", "1.5")
     with pytest.raises(UnknownNameError):
         m.coerce("nope", "1")
-    assert m.validate(m.resolve("doyle")) == m.resolve("doyle")
+    assert m.validate(resolve(m, "doyle")) == resolve(m, "doyle")
     assert [p.meaning for p in m.params().values()] == [""] * 6
 
 

@@ -76,7 +76,8 @@ def test_example_plugin_lists_runs_and_reports(site, tmp_path):
     assert rep[0] == 0, rep[2]
     text = out.read_text()
     assert "### first-order — First-order unstable plant (example plugin)" in text
-    assert "| lqr-observer[speed=0.25] |" in text and "| lqr-observer |" in text
+    assert "| lqr-observer[speed=0.25] † |" in text and "| lqr-observer † |" in text
+    assert "†: a plugin method" in text
 
 
 def test_example_model_free_method_runs_from_the_environment_only(site, tmp_path):
@@ -104,6 +105,8 @@ def test_example_model_free_method_runs_from_the_environment_only(site, tmp_path
     for r in rows:
         assert r["cost_ratio"] >= 1 - 1e-9  # no stabilising controller beats the optimal LQG cost
         assert r["evaluations"] > 0 and r["solver_status"].startswith("budget: ")
+        # it ran isolated: the harness counted what it asked for, and agrees with the method's own count
+        assert r["oracle_evaluations"] == r["evaluations"] and r["origin"] == "plugin"
     # measured: 1 + 4.5e-11 (seed 0); a 1% margin leaves room for other platforms' rounding of the search
     assert all(r["cost_ratio"] < 1.01 for r in exact)
     (sampled,) = [r for r in rows if r["params"]["oracle"] == "rollout"]

@@ -9,7 +9,6 @@ from bench.kernel.errors import InvalidDataError, UnknownNameError
 from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.scoring import exact_cost
 from bench.toolkit.policies import (
-    SEED_SEARCH,
     block_companion,
     companion,
     controllable,
@@ -102,6 +101,7 @@ def test_default_order_rule_and_auto_form():
     assert search_form("auto", 0, 3, 6, 40).name == "full-4"                     # low order for large plants
     assert search_form("auto", 6, 3, 2, 40).name == "block-companion-6"          # an explicit order wins
     # The seed's problems keep their own forms (their defaults name them and their order).
-    for name, conf in SEED_SEARCH.items():
+    for name in ("doyle", "flexible"):
+        conf = problems.get(name).settings["*"]
         par = search_form(conf["parametrisation"], conf["order"], 1, 1, problems.get(name).n_states)
         assert par.name == f"{conf['parametrisation']}-{conf['order']}" and par.n_theta == len(conf["box_low"])

@@ -7,6 +7,7 @@ import pytest
 import methods
 import problems
 from bench import Controller, score
+from bench.harness.runner import resolve
 from bench.kernel.errors import InvalidDataError
 from bench.toolkit.environment import make_environment
 
@@ -32,7 +33,7 @@ def test_registered_model_free_with_rl_search_boxes():
     assert m.access == "model-free" and m.stochastic
     search = methods.get("rl-search")
     for name in ("doyle", "flexible"):
-        mine, theirs = m.resolve(name), search.resolve(name)
+        mine, theirs = resolve(m, name), resolve(search, name)
         for key in ("parametrisation", "order", "box_low", "box_high"):
             assert mine[key] == theirs[key]
 
@@ -41,7 +42,7 @@ def test_registered_model_free_with_rl_search_boxes():
 def test_tiny_run_uses_rollouts_only_and_is_reproducible(b):
     m = methods.get("rl-rollout")
     p = problems.get("doyle")
-    params = m.resolve("doyle", dict(TINY, b=b))
+    params = resolve(m, "doyle", dict(TINY, b=b))
     env = RolloutsOnly(p)
     syn = m.synthesize(env, params, seed=1)
     assert isinstance(syn.controller, Controller) and env.calls > 0
@@ -58,7 +59,7 @@ def test_tiny_run_uses_rollouts_only_and_is_reproducible(b):
 def test_env_step_budget_is_counted_exactly():
     m = methods.get("rl-rollout")
     p = problems.get("doyle")
-    params = m.resolve("doyle", dict(TINY, n_steps=1))
+    params = resolve(m, "doyle", dict(TINY, n_steps=1))
     syn = m.synthesize(make_environment(p), params, seed=0)
     n, E, T, burn = len(syn.info["final_estimates"]), params["episodes"], params["episode_steps"], params["burn_in"]
     k, N = params["backtracks"] + 1, params["directions"]
@@ -78,5 +79,5 @@ def test_env_step_budget_is_counted_exactly():
 def test_bad_parameters_name_the_field(override, field):
     m = methods.get("rl-rollout")
     with pytest.raises(InvalidDataError) as err:
-        m.synthesize(make_environment(problems.get("doyle")), m.resolve("doyle", dict(TINY, **override)), 0)
+        m.synthesize(make_environment(problems.get("doyle")), resolve(m, "doyle", dict(TINY, **override)), 0)
     assert err.value.field == field

@@ -9,6 +9,7 @@ import pytest
 import bench
 import methods
 import problems
+from bench.harness.runner import resolve
 from bench.kernel.errors import InvalidDataError, MethodError
 from bench.toolkit.environment import make_environment
 from bench.toolkit.oracle import OracleResult
@@ -20,7 +21,7 @@ METHOD = methods.get("rl-search")
 def _run(name, seed=0, **over):
     p = problems.get(name)
     env = make_environment(p)
-    syn = METHOD.synthesize(env, METHOD.resolve(name, over), seed)
+    syn = METHOD.synthesize(env, resolve(METHOD, name, over), seed)
     return p, env, syn, bench.score(p, syn.controller)
 
 

@@ -8,7 +8,7 @@ import pytest
 import bench
 import methods
 import problems
-from bench.harness.runner import Cell, run_cell
+from bench.harness.runner import Cell, resolve, run_cell
 from bench.kernel.errors import MethodError
 from bench.toolkit import stabilise
 from bench.toolkit.environment import make_environment
@@ -106,7 +106,7 @@ RL = methods.get("rl-search")
 @pytest.mark.parametrize("name, b", [("two-mass-spring", 0.0), ("two-mass-spring", 0.3), ("unstable", 0.0)])
 def test_rl_search_without_a_box_returns_a_stable_controller(name, b):
     p = _unstable_plant() if name == "unstable" else problems.get(name)
-    params = RL.resolve(p.name, {"b": b, "n_init": 4, "n_steps": 10, "n_pert": 3})
+    params = resolve(RL, p, {"b": b, "n_init": 4, "n_steps": 10, "n_pert": 3})
     assert params["box_low"] == () and search_box((), (), search_form("auto", 0, 1, 1, 2)) is None
     syn = RL.synthesize(make_environment(p), params, seed=0)
     s = bench.score(p, syn.controller)
@@ -120,7 +120,7 @@ def test_structured_frontier_starts_from_annealed_policies():
     # distillation: quick (two states); on two-mass-spring the default four starts take minutes.
     m = methods.get("structured-frontier")
     p = problems.get("distillation")
-    syn = m.synthesize(p, m.resolve(p.name, {"m_d": 1.2, "n_starts": 1}), 0)
+    syn = m.synthesize(p, resolve(m, p, {"m_d": 1.2, "n_starts": 1}), 0)
     s = bench.score(p, syn.controller)
     assert s.stable and s.m_d >= 1.2 * (1 - 1e-9) and s.cost_ratio < 1.01
 
@@ -129,7 +129,7 @@ def test_rl_rollout_without_a_box_is_skipped_with_its_reason_and_a_clear_error_i
     m = methods.get("rl-rollout")
     p = problems.get("two-mass-spring")
     with pytest.raises(MethodError, match="no search box"):
-        m.synthesize(make_environment(p), m.resolve(p.name, {}), 0)
+        m.synthesize(make_environment(p), resolve(m, p, {}), 0)
     row = run_cell(Cell("two-mass-spring", "rl-rollout", {}, 0))
     assert row["status"] == "skipped" and "no search box" in row["error"]
     # a box given as parameters is honoured: the cell is run (tiny budget; ok or failed, not skipped)

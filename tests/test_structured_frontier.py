@@ -10,6 +10,7 @@ import pytest
 import bench
 import methods
 import problems
+from bench.harness.runner import resolve
 from bench.kernel import blas_threads
 from bench.kernel.errors import InvalidDataError, MethodError
 from bench.kernel.lqg_solution import lqg_solution
@@ -25,7 +26,7 @@ METHOD = methods.get("structured-frontier")
 
 def _run(problem_name: str, target: float, **overrides):
     p = problems.get(problem_name)
-    params = METHOD.resolve(problem_name, {"m_d": target, **overrides})
+    params = resolve(METHOD, problem_name, {"m_d": target, **overrides})
     syn = METHOD.synthesize(p, params, 0)
     return p, syn, bench.score(p, syn.controller)
 
@@ -39,7 +40,7 @@ def test_registered_with_rl_search_defaults():
     assert METHOD.access == "model-based"
     rl = methods.get("rl-search")
     for name in ("doyle", "flexible"):
-        mine, theirs = METHOD.resolve(name), rl.resolve(name)
+        mine, theirs = resolve(METHOD, name), resolve(rl, name)
         for key in ("parametrisation", "order", "box_low", "box_high"):
             assert mine[key] == theirs[key], (name, key)
 
@@ -101,7 +102,7 @@ def test_infeasible_target_is_a_method_error():
     m_d_bound = (2.0 + 2.0 * x) / (2.0 - 2.0 * x)
     assert 4.0 < m_d_bound < 5.0
     with pytest.raises(MethodError, match="no start reached m_d >= 5"):
-        METHOD.synthesize(p, METHOD.resolve("doyle", {"m_d": 5.0, "n_starts": 2}), 0)
+        METHOD.synthesize(p, resolve(METHOD, "doyle", {"m_d": 5.0, "n_starts": 2}), 0)
 
 
 def test_a_start_whose_phase_one_stalls_below_target_still_reaches_it_in_the_rounds():
@@ -130,13 +131,13 @@ def test_a_start_whose_phase_one_stalls_below_target_still_reaches_it_in_the_rou
 def test_bad_target_names_the_field(bad):
     p = problems.get("doyle")
     with pytest.raises(InvalidDataError, match="m_d"):
-        METHOD.synthesize(p, METHOD.resolve("doyle", {"m_d": bad}), 0)
+        METHOD.synthesize(p, resolve(METHOD, "doyle", {"m_d": bad}), 0)
 
 
 def test_bad_counts_name_the_field():
     p = problems.get("doyle")
     with pytest.raises(InvalidDataError, match="n_starts"):
-        METHOD.synthesize(p, METHOD.resolve("doyle", {"n_starts": 0}), 0)
+        METHOD.synthesize(p, resolve(METHOD, "doyle", {"n_starts": 0}), 0)
 
 
 def _mimo_point():
@@ -184,7 +185,7 @@ def test_lqg_is_the_low_target_limit():
     # Below the LQG's own margin the constraint is inactive and SLSQP returns the LQG cost.
     p = problems.get("doyle")
     target = 1.0005  # LQG m_d = 1.000653
-    syn = METHOD.synthesize(p, METHOD.resolve("doyle", {"m_d": target, "n_starts": 1}), 0)
+    syn = METHOD.synthesize(p, resolve(METHOD, "doyle", {"m_d": target, "n_starts": 1}), 0)
     s = bench.score(p, syn.controller)
     assert s.cost_ratio == pytest.approx(1.0, abs=1e-6)
     assert s.cost == pytest.approx(lqg_solution(p).cost, rel=1e-6)

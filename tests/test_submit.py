@@ -136,7 +136,7 @@ def test_an_exported_row_scores_back_to_identical_numbers(exported, tmp_path, ca
     rc, _, err = _run(capsys, "report", "--db", str(db), "--out", str(tmp_path / "rep" / "results.md"))
     assert rc == 0, err
     text = (tmp_path / "rep" / "results.md").read_text()
-    assert "| my-ltr |" in text and "| copies[source=export] |" in text
+    assert "| my-ltr ‡ |" in text and "| copies[source=export] ‡ |" in text and "‡: a controller scored" in text
     matched = text.split("## Cost versus disk margin", 1)[1]
     assert "| my-ltr |" in matched and (tmp_path / "rep" / "figures" / "tradeoff_doyle.png").is_file()
     # scoring the same files again replaces their rows (same cell ids), it does not add rows
@@ -275,7 +275,7 @@ def test_a_nonlinear_policy_is_listed_with_its_interval_and_estimated_margins(ag
     # and the report's table marks them the same way
     report = write_report([row], tmp_path / "report" / "results.md")
     text = report.read_text()
-    assert "| sat-agent |" in text and "[≤ 0.01, ≥ 10]" in text and ESTIMATE_NOTE in text
+    assert "| sat-agent ‡ |" in text and "[≤ 0.01, ≥ 10]" in text and ESTIMATE_NOTE in text
 
 
 def test_an_unstable_policy_is_stored_as_unstable_with_no_margins(agents, tmp_path, capsys):
@@ -293,7 +293,8 @@ def test_an_unstable_policy_is_stored_as_unstable_with_no_margins(agents, tmp_pa
     assert row["delay_margin_steps"] is None and row["bounds"] == {}
     line = next(ln for ln in show([row]).splitlines() if ln.startswith("zero-agent"))
     cells = line.split()
-    assert cells[1:3] == ["1", "1"] and "0/1" in cells  # n = 1, failed = 1, stable 0 of 1
+    assert cells[:4] == ["zero-agent", "‡", "1", "1"] and "0/1" in cells
+    cells = cells[1:]  # n = 1, failed = 1, stable 0 of 1
     assert set(cells[3:11]) == {"—"}  # no cost, ratio or margin of any kind
 
 

@@ -7,10 +7,12 @@ primary key. `plan` expands suite entries (``problems x methods x parameter grid
 worker processes or machines), and `run` feeds the cells that are not stored yet to an executor
 and writes each finished row at once.
 
-Running a cell: ``problems.get``, ``methods.get``, ``method.resolve``; if
-``method.supports(EnvSpec, params)`` gives a reason the row is ``"skipped"``; the task is the `Problem`
-(model-based) or ``make_environment(problem)`` (model-free); ``method.synthesize`` is timed; the
-harness (never the method) scores the controller with `bench.score`. Status ``"ok"``;
+Running a cell: ``problems.get``, ``methods.get``, `resolve` (the method's defaults, the problem's
+settings, the cell's values); if ``method.supports(EnvSpec, params)`` gives a reason the row is
+``"skipped"``; a model-based method's ``synthesize`` receives the `Problem`; a model-free one runs in a
+separate process that receives only an environment served from here (`bench.harness.isolation`),
+and the harness's counts of its oracle use are the row's ``oracle_*`` columns; ``synthesize`` is
+timed; the harness (never the method) scores the controller with `bench.score`. Status ``"ok"``;
 ``"failed"`` if synthesis raised, returned no `Controller`, scoring raised, or the loop is
 unstable (the scores row is kept, ``stable=False``); ``"timeout"`` is written by the executor.
 """
@@ -27,6 +29,7 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import methods as method_registry
 import problems as problem_registry
+from bench.harness.isolation import IsolatedMethodError, run_isolated
 from bench.harness.provenance import collect
 from bench.harness.store import canonical_json, to_jsonable
 from bench.kernel.controller import Controller
@@ -145,7 +148,8 @@ def _check_names(wanted: Sequence[str] | None, registry_mod: Any) -> None:
 
 def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = None,  # noqa: F821
          methods: Sequence[str] | None = None, seeds: Sequence[int] | None = None,
-         params: Mapping[str, Sequence[str]] | None = None, suite: str = "") -> list[Cell]:
+         params: Mapping[str, Sequence[str]] | None = None, suite: str = "",
+         notes: list[str] | None = None) -> list[Cell]:
     """Expand suite entries into cells; every name is checked before anything runs.
 
     Parameters
@@ -160,15 +164,19 @@ def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = No
         ``--param`` values (text, coerced by each method's ``coerce``); they replace the grid of
         that parameter for every selected method that has it, and drop the grid of the parameters
         it supersedes (`bench.toolkit.parameters.Param`). A name no selected method has is an error.
+        A name ``PROBLEM:NAME`` sets ``NAME`` on that problem's cells only, over everything else.
     suite : str
         Suite name, for error messages.
+    notes : list of str, optional
+        Receives a line for every plain ``--param`` that replaces a value a problem sets for itself
+        (`problems.Problem`'s ``settings``).
 
     Returns
     -------
     list of Cell
         In a stable order, duplicates removed.
 
-    Every resolved cell's parameters (suite values, ``--param`` values and per-problem defaults)
+    Every resolved cell's parameters (suite values, ``--param`` values and problem settings)
     are checked against the method's declarations (`bench.toolkit.method.Method.validate`); the
     cells keep the values as resolved, so their ids do not depend on the check.
 
@@ -206,14 +214,10 @@ def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = No
             objs.append(method)
         blocks.append((entry, probs, objs))
 
-    overrides = dict(params or {})
-    selected = [m for _, probs, objs in blocks if probs for m in objs]
-    for key in overrides:
-        if not any(key in m.parameters for m in selected):
-            known = sorted({k for m in selected for k in m.parameters})
-            raise UnknownNameError("parameter (of every selected method)", key, known)
+    overrides, per_problem = _split_overrides(params or {}, blocks)
 
     cells: dict[str, Cell] = {}
+    overridden: dict[tuple[str, str], list[str]] = {}
     for entry, probs, objs in blocks:
         entry_seeds = list(seeds) if seeds is not None else list(entry.seeds)
         for method in objs:
@@ -228,18 +232,24 @@ def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = No
             except InvalidDataError as exc:
                 raise type(exc)(f"{exc.field} of method {method.name!r}", exc.reason) from None
             given = {k for k in (*entry.params, *overrides) if k in method.parameters}
-            declared = method.params()
-            for key in given:  # a given parameter drops the default grid of those it supersedes
-                for other in declared[key].supersedes:
-                    if other not in given:
-                        grid.pop(other, None)
-            keys = sorted(grid)
             method_seeds = entry_seeds if method.stochastic else entry_seeds[:1]
             for problem in probs:
-                defaults = method.resolve(problem)
-                for combo in itertools.product(*(grid[k] for k in keys)):
-                    resolved = method.resolve(problem, dict(zip(keys, combo)))
-                    try:  # suite values, --param values and per-problem defaults alike
+                settings = problem_settings(problem, method)
+                for key in settings:
+                    if key in overrides and key not in per_problem.get(problem, {}):
+                        overridden.setdefault((key, problem), []).append(method.name)
+                own = {k: v for k, v in per_problem.get(problem, {}).items() if k in method.parameters}
+                try:
+                    problem_grid = {**grid, **{k: [method.coerce(k, v) for v in vals] for k, vals in own.items()}}
+                except InvalidDataError as exc:
+                    raise type(exc)(f"{exc.field} of method {method.name!r} on problem {problem!r}",
+                                    exc.reason) from None
+                _drop_superseded(method, problem_grid, given | set(own))
+                defaults = method.resolve(settings)
+                keys = sorted(problem_grid)
+                for combo in itertools.product(*(problem_grid[k] for k in keys)):
+                    resolved = method.resolve(settings, dict(zip(keys, combo)))
+                    try:  # suite values, --param values and problem settings alike
                         method.validate(resolved)
                     except InvalidDataError as exc:
                         raise type(exc)(f"parameter {exc.field} of method {method.name!r} on problem "
@@ -249,7 +259,75 @@ def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = No
                     for seed in method_seeds:
                         cell = Cell(problem, method.name, resolved, int(seed), mid)
                         cells.setdefault(cell.id, cell)
+    if notes is not None:
+        for (key, problem), names in overridden.items():
+            notes.append(f"--param {key} replaces the {key} that problem {problem!r} sets for "
+                         f"{', '.join(dict.fromkeys(names))}; --param OTHER:{key}=... sets it for one problem only")
     return list(cells.values())
+
+
+def _split_overrides(params: Mapping[str, Sequence[str]], blocks: Sequence[tuple[Any, list[str], list[Any]]]
+                     ) -> tuple[dict[str, Sequence[str]], dict[str, dict[str, Sequence[str]]]]:
+    """``--param`` values split into those for every problem and those for one (``PROBLEM:NAME``), each
+    name checked against the selected problems and methods."""
+    overrides: dict[str, Sequence[str]] = {}
+    per_problem: dict[str, dict[str, Sequence[str]]] = {}
+    for key, values in params.items():
+        problem, sep, name = key.rpartition(":")
+        if not sep:
+            selected = [m for _, probs, objs in blocks if probs for m in objs]
+            if not any(key in m.parameters for m in selected):
+                known = sorted({k for m in selected for k in m.parameters})
+                raise UnknownNameError("parameter (of every selected method)", key, known)
+            overrides[key] = values
+            continue
+        if not problem or not name:
+            raise InvalidDataError(f"--param {key}", "expected PROBLEM:NAME=V1,V2,... or NAME=V1,V2,...")
+        if problem not in problem_registry.names():
+            raise UnknownNameError(f"problem of --param {key}", problem, problem_registry.names())
+        selected = [m for _, probs, objs in blocks if problem in probs for m in objs]
+        if not selected:
+            raise InvalidDataError(f"--param {key}", f"problem {problem!r} is not part of this run")
+        if not any(name in m.parameters for m in selected):
+            known = sorted({k for m in selected for k in m.parameters})
+            raise UnknownNameError(f"parameter (of the methods run on {problem!r})", name, known)
+        per_problem.setdefault(problem, {})[name] = values
+    return overrides, per_problem
+
+
+def _drop_superseded(method: Any, grid: dict[str, list[Any]], given: set[str]) -> None:
+    """A given parameter drops the default grid of the parameters it supersedes (`Param.supersedes`)."""
+    declared = method.params()
+    for key in given:
+        for other in declared[key].supersedes:
+            if other not in given:
+                grid.pop(other, None)
+
+
+def problem_settings(problem: "str | Problem", method: Any) -> dict[str, Any]:  # noqa: F821
+    """The settings ``problem`` carries for ``method`` (`problems.Problem`'s ``settings``): its ``"*"``
+    values for the parameters the method declares, then those scoped to the method by name.
+
+    Raises
+    ------
+    UnknownNameError
+        For a setting scoped to the method that names a parameter the method does not declare.
+    """
+    name = problem if isinstance(problem, str) else problem.name
+    scoped = problem_registry.settings(problem) if isinstance(problem, str) else problem.settings
+    out = {k: v for k, v in scoped.get("*", {}).items() if k in method.parameters}
+    for key, value in scoped.get(method.name, {}).items():
+        if key not in method.parameters:
+            raise UnknownNameError(f"setting of problem {name!r} for method {method.name!r}", key,
+                                   list(method.parameters))
+        out[key] = value
+    return out
+
+
+def resolve(method: Any, problem: "str | Problem", overrides: Mapping[str, Any] | None = None  # noqa: F821
+            ) -> dict[str, Any]:
+    """``method``'s full parameters on ``problem``: declared defaults, the problem's settings, ``overrides``."""
+    return method.resolve(problem_settings(problem, method), overrides)
 
 
 def _method_id(name: str, params: Mapping[str, Any], defaults: Mapping[str, Any]) -> str:
@@ -258,16 +336,20 @@ def _method_id(name: str, params: Mapping[str, Any], defaults: Mapping[str, Any]
 
 # --------------------------------------------------------------------------- one cell
 def method_facts(method_name: str, params: Mapping[str, Any]) -> dict[str, Any]:
-    """The row columns a method declares about itself: ``access`` and ``series`` (how the report groups it).
+    """The row columns a method declares about itself: ``access``, ``series`` (how the report groups it) and
+    ``origin`` (``"built-in"``, or ``"plugin"`` for a method installed through an entry point, which result
+    tables mark).
 
-    A method that cannot be loaded (a plugin uninstalled since) gives ``access="unknown"`` and a series
-    of its own name.
+    A method that cannot be loaded (a plugin uninstalled since) gives ``access="unknown"``, a series
+    of its own name and ``origin="unknown"``.
     """
     try:
         method = method_registry.get(method_name)
+        source = method_registry.registry().source(method_name)
     except Exception:  # noqa: BLE001 - the row records the failure; these columns are descriptive
-        return {"access": "unknown", "series": Series().describe(method_name, params)}
-    return {"access": method.access, "series": method.series.describe(method_name, params)}
+        return {"access": "unknown", "series": Series().describe(method_name, params), "origin": "unknown"}
+    return {"access": method.access, "series": method.series.describe(method_name, params),
+            "origin": "plugin" if source.startswith("plugin ") else "built-in"}
 
 
 def base_row(cell: Cell) -> dict[str, Any]:
@@ -287,6 +369,13 @@ def reference_columns(problem: Any) -> dict[str, float | int]:
     except Exception:  # noqa: BLE001 - e.g. a plant the LQG solution does not cover; the row says more
         return {"lqg_cost": math.nan, "lqg_m_d": math.nan, **order}
     return {"lqg_cost": ref.cost, "lqg_m_d": ref.m_d, **order}
+
+
+def _usage_columns(env: Any) -> dict[str, int]:
+    """The row's ``oracle_*`` columns: what the harness's environment answered (none for a model-based cell)."""
+    if env is None:
+        return {}
+    return {f"oracle_{key}": value for key, value in env.usage().to_dict().items()}
 
 
 def format_error(exc: BaseException, frames: int = 4) -> str:
@@ -324,12 +413,16 @@ def warm_up() -> None:
         pass
 
 
-def run_cell(cell: Cell) -> dict[str, Any]:
+def run_cell(cell: Cell, isolate: bool = True) -> dict[str, Any]:
     """Run one cell and return its row (never raises for a method's failure).
 
     Parameters
     ----------
     cell : Cell
+    isolate : bool
+        Run a model-free method in its own process (`bench.harness.isolation`, the default). False runs
+        it here with the environment itself: the baseline of ``benchmarks/isolation_overhead.py`` and a
+        way to debug a method; rows are the same for the same seed.
 
     Returns
     -------
@@ -340,7 +433,7 @@ def run_cell(cell: Cell) -> dict[str, Any]:
     try:
         problem = problem_registry.get(cell.problem)
         method = method_registry.get(cell.method)
-        params = method.resolve(cell.problem, cell.params)
+        params = resolve(method, problem, cell.params)
         spec = env_spec(problem)
         reason = support_reason(method, spec, params)
     except Exception as exc:  # noqa: BLE001 - becomes the row's error
@@ -353,13 +446,21 @@ def run_cell(cell: Cell) -> dict[str, Any]:
         return row
 
     t0 = time.perf_counter()
+    env = None
     try:
-        task = problem if method.access == "model-based" else make_environment(problem)
-        synthesis = method.synthesize(task, params, cell.seed)
+        if method.access == "model-based":
+            synthesis = method.synthesize(problem, params, cell.seed)
+        else:  # in a separate process that never sees the problem (bench.harness.isolation)
+            env = make_environment(problem, spec)
+            synthesis = (run_isolated(method, env, params, cell.seed).synthesis if isolate
+                         else method.synthesize(env, params, cell.seed))
     except Exception as exc:  # noqa: BLE001 - a failing method is a failed row, not a crashed run
-        row.update(status="failed", error=format_error(exc), solver_status=f"raised {type(exc).__name__}",
-                   synthesis_time=time.perf_counter() - t0, **collect())
+        report = exc.report if isinstance(exc, IsolatedMethodError) else None
+        row.update(status="failed", error=report.describe() if report else format_error(exc),
+                   solver_status=f"raised {report.name if report else type(exc).__name__}",
+                   synthesis_time=time.perf_counter() - t0, **_usage_columns(env), **collect())
         return row
+    row.update(_usage_columns(env))
     row["synthesis_time"] = time.perf_counter() - t0
     if not isinstance(synthesis, Synthesis) or not isinstance(synthesis.controller, Controller):
         got = type(synthesis.controller if isinstance(synthesis, Synthesis) else synthesis).__name__

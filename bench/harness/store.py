@@ -29,9 +29,14 @@ Row format
   the disk-margin columns of an estimated row are ``nan`` (not estimated), and so is every margin
   of an unstable external row (never ``m_d = 1``);
 - ``controller``: ``Controller.to_dict()`` (``AK``, ``BK``, ``CK``, ``DK``, ``dt``, ``order``) or None;
-- synthesis facts: ``synthesis_time`` (s), ``iterations``, ``evaluations``, ``converged``,
+- synthesis facts: ``synthesis_time`` (s), ``iterations``, ``evaluations`` (as the method reports
+  them), ``oracle_evaluations``, ``oracle_rollouts``, ``oracle_steps``, ``oracle_calls`` (a model-free
+  row's use of its environment, counted by the harness: `bench.toolkit.environment.Usage`; None for
+  model-based rows), ``converged``,
   ``solver_status`` (what the solver or search reported, or why it did not run), ``info`` (dict),
   and ``score_time`` (s);
+- ``origin``: ``"built-in"``, ``"plugin"`` (a method installed through an entry point), ``"external"`` (a
+  controller scored with ``bench score``), ``"unknown"``; None for rows written before the column existed;
 - provenance: the keys of `bench.harness.provenance.FIELDS` and ``command`` (the CLI line that ran it).
 """
 
@@ -67,11 +72,13 @@ def _score_columns() -> list[tuple[str, str]]:
 #: (name, kind) of every column; kind is one of text, int, real, bool, json.
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("cell_id", "text"), ("problem", "text"), ("method", "text"), ("method_id", "text"), ("params", "json"),
-    ("seed", "int"), ("status", "text"), ("error", "text"), ("access", "text"), ("series", "json"),
+    ("seed", "int"), ("status", "text"), ("error", "text"), ("access", "text"), ("origin", "text"),
+    ("series", "json"),
     *_score_columns(), ("lqg_cost", "real"), ("lqg_m_d", "real"), ("problem_order", "int"),
     ("estimated", "bool"), ("cost_ci_low", "real"), ("cost_ci_high", "real"), ("delay_margin_steps", "int"),
     ("delay_margin_s", "real"), ("bounds", "json"),
     ("controller", "json"), ("synthesis_time", "real"), ("iterations", "int"), ("evaluations", "int"),
+    ("oracle_evaluations", "int"), ("oracle_rollouts", "int"), ("oracle_steps", "int"), ("oracle_calls", "int"),
     ("converged", "bool"), ("solver_status", "text"), ("info", "json"), ("score_time", "real"),
     *((name, "text") for name in PROVENANCE_FIELDS), ("command", "text"),
 )

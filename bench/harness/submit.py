@@ -399,7 +399,7 @@ def _identity(problem: "Problem", name: str, params: dict[str, Any], seed: int, 
     series = Series(split_by=split, style="points" if split else "pareto").describe(name, params)
     row = {"cell_id": cell_id(problem.name, name, params, seed), "problem": problem.name, "method": name,
            "method_id": method_id(name, params), "params": params, "seed": seed, "access": "external",
-           "series": to_jsonable(series)}
+           "origin": "external", "series": to_jsonable(series)}
     row.update(reference_columns(problem))
     return row
 

@@ -62,13 +62,18 @@ class Registry(Generic[T]):
     validate : callable
         Turns a loaded object into an entry (builds it if callable, checks its type)
         and returns ``(name, entry)``; raises on anything invalid.
+    validate_lazy : callable, optional
+        The same for an entry declared lazily (``ENTRIES``), when it must pass more checks
+        (default: ``validate``).
     """
 
-    def __init__(self, kind: str, package: str, group: str, validate: Callable[[Any], tuple[str, T]]) -> None:
+    def __init__(self, kind: str, package: str, group: str, validate: Callable[[Any], tuple[str, T]],
+                 validate_lazy: Callable[[Any], tuple[str, T]] | None = None) -> None:
         self.kind = kind
         self.package = package
         self.group = group
         self._validate = validate
+        self._validate_lazy = validate_lazy or validate
         self._entries: dict[str, Any] | None = None
         self._sources: dict[str, str] = {}
         self._broken: dict[str, Broken] = {}
@@ -129,7 +134,7 @@ class Registry(Generic[T]):
         entries = self._load()
         if name in entries and isinstance(entries[name], _Lazy):
             try:
-                built_name, entry = self._validate(entries[name].factory)
+                built_name, entry = self._validate_lazy(entries[name].factory)
                 if built_name != name:
                     raise ValueError(f"declared as {name!r} but builds {built_name!r}")
             except Exception as exc:  # noqa: BLE001 - a broken entry must not break the registry
@@ -143,6 +148,14 @@ class Registry(Generic[T]):
         if name in self._broken:
             raise BrokenEntryError(f"{self.kind} {name!r} is broken: {self._broken[name].error}")
         raise UnknownNameError(self.kind, name, list(entries))
+
+    def built(self, name: str) -> T | None:
+        """The entry called ``name`` if it exists without building anything (eager entries, and lazy ones
+        already built); None for a lazily declared entry not built yet. Unknown names raise as in `get`."""
+        entries = self._load()
+        if name in entries:
+            return None if isinstance(entries[name], _Lazy) else entries[name]
+        return self.get(name)
 
     def source(self, name: str) -> str:
         """Module or plugin that defined ``name``."""

@@ -9,7 +9,8 @@ Rows scored by simulation (stored ``estimated``) show every number with ``≈``,
 cost and cost ratio with their 95% interval in brackets, and a stored bound (``bounds``: a margin
 search that stopped at its cap) as ``≥ value`` or ``≤ value``; a mean over rows of which some are
 lower (upper) bounds is a lower (upper) bound too. Where any row of a problem has a delay margin, its
-table gains a ``delay margin (samples)`` column. `ESTIMATE_NOTE` says this under the tables.
+table gains a ``delay margin (samples)`` column. `ESTIMATE_NOTE` says this under the tables. A plugin
+method's id is marked ``†`` and a submitted controller's ``‡`` (`ORIGIN_MARK`, explained under the table).
 """
 
 from __future__ import annotations
@@ -34,6 +35,12 @@ ESTIMATE_NOTE = ("≈: estimated by simulation (for one row, the 95% interval of
                  "≥ / ≤: a bound, where a margin search stopped at its cap; — : not estimated or no margin "
                  "(an unstable loop has none).")
 _MARK = {">=": "≥ ", "<=": "≤ "}
+#: How a method id is marked by the origin of its rows, and what the mark means (under the tables).
+ORIGIN_MARK = {"plugin": " †", "external": " ‡"}
+ORIGIN_NOTE = {"plugin": "†: a plugin method, installed through an entry point: its code is not part of lqgbench "
+                         "(a model-free plugin runs isolated from the plant, docs/environment.md).",
+               "external": "‡: a controller scored with `bench score` (trained elsewhere; the benchmark saw only "
+                           "the result)."}
 
 
 # --------------------------------------------------------------------------- numbers
@@ -151,7 +158,7 @@ def problem_table(rows: Sequence[dict[str, Any]]) -> list[list[str]]:
         else:
             gain_range = margins = "—"
         lqg = _mean(group, "lqg_cost")
-        line = [mid, str(len(group)), failed_txt, _interval(ok, "cost"), _interval(ok, "cost_ratio", lqg),
+        line = [mid + ORIGIN_MARK.get(str(group[0].get("origin")), ""), str(len(group)), failed_txt, _interval(ok, "cost"), _interval(ok, "cost_ratio", lqg),
                 mean_std(ok, "alpha", 4), mean_std(ok, "m_d"), gain_range,
                 mean_std(ok, "disk_phase_margin_deg", 4), margins, mean_std(ok, "phase_margin_deg", 4),
                 stable, mean_std(group, "synthesis_time", 3)]
@@ -162,8 +169,13 @@ def problem_table(rows: Sequence[dict[str, Any]]) -> list[list[str]]:
 
 
 def estimated_note(rows: Iterable[dict[str, Any]]) -> str:
-    """`ESTIMATE_NOTE` if any of ``rows`` was scored by simulation, else ``""``."""
-    return ESTIMATE_NOTE if any(r.get("estimated") for r in rows) else ""
+    """The notes under a table: `ESTIMATE_NOTE` if any of ``rows`` was scored by simulation, and the
+    meaning of each origin mark (`ORIGIN_NOTE`) that appears; ``""`` if none applies."""
+    rows = list(rows)
+    notes = [ESTIMATE_NOTE] if any(r.get("estimated") for r in rows) else []
+    origins = {str(r.get("origin")) for r in rows}
+    notes += [text for origin, text in ORIGIN_NOTE.items() if origin in origins]
+    return " ".join(notes)
 
 
 def by_problem(rows: Iterable[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:

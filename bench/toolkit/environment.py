@@ -1,23 +1,28 @@
 """The model-free boundary: what an RL agent may see of a problem.
 
-`Environment` is built by the harness from a `Problem` and handed to model-free methods. Its
-public surface is the interface (``spec``: input and output counts, sample time, name) and
-oracles that answer with costs (negative rewards), exact reward gradients for a parametrised
-policy, or rollouts. The plant matrices are held in closures of those oracles, not in any
-attribute, so a method written against this interface cannot read them. (Python offers no hard
-isolation: a determined caller can dig through closures;
-`tests/test_rl_search.py::test_environment_exposes_no_plant_matrices` checks the interface itself.)
-What each oracle returns, costs and hides: docs/environment.md.
+`Environment` is what a model-free method receives. Its public surface is the interface (``spec``:
+input, output and state counts, sample time, an opaque id) and oracles that answer with costs
+(negative rewards), exact reward gradients for a parametrised policy, or rollouts. Every answer
+goes through one `Meter`, which counts evaluations, rollouts and environment steps.
+
+`make_environment` builds one around a `Problem`, its oracles closing over the plant. Under the
+harness a model-free method never receives that object: it runs in a separate process with an
+`Environment` whose oracles forward each call over a pipe to the harness
+(`bench.harness.isolation`), which answers from its own `make_environment` and keeps the counts
+that are stored with the row. What the boundary prevents and what it cannot: docs/environment.md;
+`tests/test_boundary.py` tries every path.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+import secrets
+from dataclasses import dataclass, replace
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from bench.kernel.controller import Controller
+from bench.kernel.errors import InvalidDataError
 from bench.kernel.scoring import exact_cost
 from bench.toolkit.oracle import cached_oracle
 from bench.toolkit.rollout import LinearPlant, rollout_costs
@@ -25,12 +30,13 @@ from bench.toolkit.rollout import LinearPlant, rollout_costs
 
 @dataclass(frozen=True)
 class EnvSpec:
-    """The interface an agent knows: sizes, sample time, and the environment's name.
+    """The interface an agent knows: sizes, sample time, and an opaque id.
 
     Attributes
     ----------
     name : str
-        The problem's name.
+        An opaque id of this environment (``"env-"`` and random hex digits, new for every
+        environment): not the problem's name, which would let a method look the plant up.
     n_inputs, n_outputs : int
         Plant inputs ``m`` and measurements ``p``.
     dt : float
@@ -47,25 +53,112 @@ class EnvSpec:
     n_states: int
 
 
+@dataclass(frozen=True)
+class Usage:
+    """What an environment's oracles were asked for.
+
+    Attributes
+    ----------
+    evaluations : int
+        Controllers or policies evaluated (an exact cost, a batch row, a controller rolled out).
+    rollouts : int
+        Simulated episodes (controllers times episodes).
+    steps : int
+        Simulated environment steps (episodes times ``burn_in + steps``).
+    calls : int
+        Oracle calls.
+    """
+
+    evaluations: int = 0
+    rollouts: int = 0
+    steps: int = 0
+    calls: int = 0
+
+    def to_dict(self) -> dict[str, int]:
+        """``{"evaluations": ..., "rollouts": ..., "steps": ..., "calls": ...}``."""
+        return {"evaluations": self.evaluations, "rollouts": self.rollouts, "steps": self.steps,
+                "calls": self.calls}
+
+
+def _rollout_usage(args: tuple[Any, ...], result: Any) -> tuple[int, int, int]:
+    ctrls, episodes, steps, _seed, burn_in = args[:5]
+    n = len(ctrls) * int(episodes)
+    return len(ctrls), n, n * (int(burn_in) + int(steps))
+
+
+#: Per oracle: ``(evaluations, rollouts, steps)`` of one answered call, from its arguments and result.
+_USAGE: dict[str, Callable[[tuple[Any, ...], Any], tuple[int, int, int]]] = {
+    "cost": lambda args, result: (1, 0, 0),
+    "policy_cost": lambda args, result: (int(result.cost.shape[0]), 0, 0),
+    "rollout": _rollout_usage,
+}
+
+
+class Meter:
+    """Counts what an environment's oracles answered (`Usage`); a call that raised counts nothing."""
+
+    __slots__ = ("evaluations", "rollouts", "steps", "calls")
+
+    def __init__(self) -> None:
+        self.evaluations = self.rollouts = self.steps = self.calls = 0
+
+    def count(self, oracle: str, args: tuple[Any, ...], result: Any) -> None:
+        """Add one answered call of ``oracle``."""
+        evaluations, rollouts, steps = _USAGE[oracle](args, result)
+        self.evaluations += evaluations
+        self.rollouts += rollouts
+        self.steps += steps
+        self.calls += 1
+
+    def usage(self) -> Usage:
+        """The counts so far."""
+        return Usage(self.evaluations, self.rollouts, self.steps, self.calls)
+
+
+#: The oracles an environment may offer, in the order `Environment.offers` lists them.
+ORACLES: tuple[str, ...] = tuple(_USAGE)
+
+
 class Environment:
     """A problem seen from the model-free side.
+
+    Parameters
+    ----------
+    spec : EnvSpec
+        Input/output/state counts, sample time, opaque id.
+    oracles : mapping of str to callable
+        The answering functions, by name (a subset of `ORACLES`), each called with positional
+        arguments as the public methods below pass them.
 
     Attributes
     ----------
     spec : EnvSpec
-        Input/output counts, sample time, name.
     evaluations : int
-        Oracle calls answered so far (each controller or policy evaluated counts once).
+        Evaluations answered so far (each controller or policy evaluated counts once).
     """
 
-    __slots__ = ("spec", "_cost", "_extensions", "evaluations")
+    __slots__ = ("spec", "_oracles", "_meter")
 
-    def __init__(self, spec: EnvSpec, cost: Callable[[Controller, np.ndarray | None], float],
-                 extensions: dict[str, Callable[..., Any]] | None = None) -> None:
+    def __init__(self, spec: EnvSpec, oracles: Mapping[str, Callable[..., Any]]) -> None:
+        unknown = set(oracles) - set(ORACLES)
+        if unknown:
+            raise InvalidDataError("oracles", f"unknown oracle names {sorted(unknown)}; known: {list(ORACLES)}")
         self.spec = spec
-        self._cost = cost
-        self._extensions = dict(extensions or {})
-        self.evaluations = 0
+        self._oracles = dict(oracles)
+        self._meter = Meter()
+
+    @property
+    def evaluations(self) -> int:
+        """Evaluations answered so far (`Usage.evaluations`)."""
+        return self._meter.evaluations
+
+    def usage(self) -> Usage:
+        """Evaluations, rollouts, environment steps and calls answered so far."""
+        return self._meter.usage()
+
+    def offers(self) -> tuple[str, ...]:
+        """The names of the oracles this environment answers."""
+        return tuple(name for name in ORACLES if name in self._oracles)
 
     def cost(self, controller: Controller, input_gain: np.ndarray | None = None) -> float:
         """Exact expected average cost (``-reward``) of a linear controller; ``inf`` if unstable.
@@ -78,9 +171,8 @@ class Environment:
             Per-channel multiplicative perturbation ``Delta`` of the plant input (seed Section
             III-C); identity when omitted.
         """
-        self.evaluations += 1
         gain = None if input_gain is None else np.asarray(input_gain, dtype=float).reshape(-1)
-        return self._cost(controller, gain)
+        return self.call("cost", controller, gain)
 
     def reward(self, controller: Controller, input_gain: np.ndarray | None = None) -> float:
         """``-cost``: the seed's expected average reward."""
@@ -100,9 +192,7 @@ class Environment:
         """
         single = isinstance(controllers, Controller)
         ctrls = [controllers] if single else list(controllers)
-        self.evaluations += len(ctrls)
-        out = self._oracle("rollout")(ctrls, episodes=episodes, steps=steps, seed=seed, burn_in=burn_in,
-                                      input_gain=input_gain, b=b, blocks=blocks)
+        out = self.call("rollout", ctrls, episodes, steps, seed, burn_in, input_gain, b, blocks)
         return out[0] if single else out
 
     def policy_cost(self, parametrisation: "Parametrisation", theta: np.ndarray,  # noqa: F821
@@ -118,15 +208,21 @@ class Environment:
         is (mean-square) stable. Each row counts as one evaluation. Returns an
         `bench.toolkit.oracle.OracleResult` (cost, gradient, stable; numbers only).
         """
-        result = self._oracle("policy_cost")(parametrisation, theta, gain, var, gradient, discount)
-        self.evaluations += int(result.cost.shape[0])
-        return result
+        return self.call("policy_cost", parametrisation, theta, gain, var, gradient, discount)
 
-    def _oracle(self, name: str) -> Callable[..., Any]:
-        """The closure behind a public oracle method (each closes over the problem)."""
-        if name not in self._extensions:
-            raise AttributeError(f"this environment offers no {name!r} oracle; has {sorted(self._extensions)}")
-        return self._extensions[name]
+    def call(self, oracle: str, *args: Any) -> Any:
+        """Answer ``oracle`` with positional ``args`` (what the public methods do) and count it.
+
+        Raises
+        ------
+        AttributeError
+            For an oracle this environment does not offer.
+        """
+        if oracle not in self._oracles:
+            raise AttributeError(f"this environment offers no {oracle!r} oracle; has {list(self.offers())}")
+        result = self._oracles[oracle](*args)
+        self._meter.count(oracle, args, result)
+        return result
 
     def __repr__(self) -> str:
         s = self.spec
@@ -134,30 +230,32 @@ class Environment:
 
 
 def env_spec(problem: "Problem") -> EnvSpec:  # noqa: F821
-    """The `EnvSpec` of ``problem``: name, sizes, sample time."""
-    return EnvSpec(name=problem.name, n_inputs=problem.n_inputs, n_outputs=problem.n_outputs, dt=problem.Ts,
-                   n_states=problem.n_states)
+    """The `EnvSpec` of ``problem``: sizes, sample time and a new opaque id."""
+    return EnvSpec(name=f"env-{secrets.token_hex(4)}", n_inputs=problem.n_inputs, n_outputs=problem.n_outputs,
+                   dt=problem.Ts, n_states=problem.n_states)
 
 
-def make_environment(problem: "Problem") -> Environment:  # noqa: F821
-    """Wrap ``problem`` so that only rewards, gradients and rollouts come out."""
+def make_environment(problem: "Problem", spec: EnvSpec | None = None) -> Environment:  # noqa: F821
+    """Wrap ``problem`` so that only rewards, gradients and rollouts come out (in this process).
+
+    ``spec`` (default: `env_spec` of ``problem``) lets the harness give the environment the id it
+    has already shown the method.
+    """
 
     def cost(controller: Controller, gain: np.ndarray | None) -> float:
         if gain is None:
             return exact_cost(problem, controller)
-        from dataclasses import replace
-
         # Delta multiplies the plant input, so it scales B and the feedthrough D alike.
         return exact_cost(replace(problem, B=problem.B * gain[None, :], D=problem.D * gain[None, :]), controller)
-
-    spec = env_spec(problem)
-    extensions: dict[str, Callable[..., Any]] = {}
 
     def policy_cost(par: Any, theta: Any, gain: Any, var: Any, gradient: bool, discount: Any) -> Any:
         return cached_oracle(problem, par)(theta, gain, var, gradient=gradient, discount=discount)
 
-    extensions["policy_cost"] = policy_cost
-
     plant = LinearPlant.from_problem(problem)
-    extensions["rollout"] = lambda ctrls, **kw: rollout_costs(plant, ctrls, **kw)
-    return Environment(spec, cost, extensions)
+
+    def rollout(ctrls: Any, episodes: int, steps: int, seed: Any, burn_in: int, input_gain: Any, b: Any,
+                blocks: int) -> np.ndarray:
+        return rollout_costs(plant, ctrls, episodes=episodes, steps=steps, seed=seed, burn_in=burn_in,
+                             input_gain=input_gain, b=b, blocks=blocks)
+
+    return Environment(spec or env_spec(problem), {"cost": cost, "policy_cost": policy_cost, "rollout": rollout})

@@ -154,8 +154,10 @@ class Method:
         """
         return None
 
-    def defaults_for(self, problem_name: str) -> dict[str, Any]:
-        """Problem-specific default overrides (configuration such as a search box, not model data)."""
+    def defaults_for(self, settings: Mapping[str, Any]) -> dict[str, Any]:
+        """Defaults that depend on a problem's own settings (e.g. a budget for a problem without a
+        search box). ``settings`` are the values the problem sets for this method's parameters
+        (`problems.Problem`'s ``settings``); the method never learns which problem it is."""
         return {}
 
     # ----------------------------------------------------------- parameters
@@ -167,14 +169,18 @@ class Method:
         """``{name: default}`` of every parameter (the declared defaults, unchanged)."""
         return {key: p.default for key, p in self.params().items()}
 
-    def resolve(self, problem_name: str, overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
-        """Defaults, then per-problem defaults, then ``overrides``; unknown names are rejected."""
+    def resolve(self, settings: Mapping[str, Any] | None = None,
+                overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+        """Declared defaults, then `defaults_for` ``settings``, then ``settings`` (a problem's own, as
+        `bench.harness.runner.problem_settings` gives them), then ``overrides``; unknown names are rejected."""
+        settings = dict(settings or {})
         params = self.defaults()
-        params.update(self.defaults_for(problem_name))
-        for key, value in (overrides or {}).items():
-            if key not in self.parameters:
-                raise UnknownNameError(f"parameter of method {self.name!r}", key, list(self.parameters))
-            params[key] = value
+        params.update(self.defaults_for(settings))
+        for source in (settings, overrides or {}):
+            for key, value in source.items():
+                if key not in self.parameters:
+                    raise UnknownNameError(f"parameter of method {self.name!r}", key, list(self.parameters))
+                params[key] = value
         return params
 
     def coerce(self, key: str, text: str) -> Any:

@@ -273,14 +273,6 @@ def _check_order(order: Any) -> int:
 
 
 # ------------------------------------------------------------- search configuration
-#: The seed's policy forms and search boxes H (configuration of a search, not model data): Doyle,
-#: Section III-B (companion form, theta in R^4); flexible, Section IV (controllable form, R^6).
-SEED_SEARCH: dict[str, dict[str, Any]] = {
-    "doyle": {"parametrisation": "companion", "order": 2,
-              "box_low": (-0.2, -0.2, -40.0, 0.0), "box_high": (0.0, 0.0, 0.0, 40.0)},
-    "flexible": {"parametrisation": "controllable", "order": 3,
-                 "box_low": (0.0, -2.0, 0.0, -0.1, 0.0, -0.3), "box_high": (1.0, 0.0, 2.0, 0.0, 0.3, 0.0)},
-}
 #: Plants up to this order get a full-order policy by default (`default_order`); larger ones a low order.
 FULL_ORDER_MAX = 10
 #: The default policy order for plants above `FULL_ORDER_MAX` states.
@@ -313,11 +305,6 @@ def policy_search_limit(n_states: int) -> str | None:
     """`Method.supports` reason of the policy searches for a plant above `POLICY_SEARCH_MAX_ORDER`."""
     return order_limit(n_states, POLICY_SEARCH_MAX_ORDER, "the policy searches' default budgets are sized for "
                        "plants up to this order (bench.toolkit.policies.POLICY_SEARCH_MAX_ORDER)")
-
-
-def search_defaults(problem_name: str) -> dict[str, Any]:
-    """The seed's ``parametrisation``, ``order``, ``box_low``, ``box_high`` for a problem ({} if none)."""
-    return dict(SEED_SEARCH.get(problem_name, {}))
 
 
 def auto_kind(order: int, n_inputs: int, n_outputs: int) -> str:
@@ -360,6 +347,5 @@ def search_box(box_low: Any, box_high: Any, par: Parametrisation) -> tuple[np.nd
     return lo, hi
 
 
-__all__ = ["FULL_ORDER_MAX", "KINDS", "LOW_ORDER", "SEED_SEARCH", "Parametrisation", "auto_kind", "block_companion",
-           "companion", "controllable", "default_order", "full", "make", "search_box", "search_defaults",
-           "search_form"]
+__all__ = ["FULL_ORDER_MAX", "KINDS", "LOW_ORDER", "Parametrisation", "auto_kind", "block_companion",
+           "companion", "controllable", "default_order", "full", "make", "search_box", "search_form"]

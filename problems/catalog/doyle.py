@@ -49,4 +49,11 @@ ENTRY = Problem(
         "rl_m_d": 1.009,
     },
     notes="Data as printed in the seed; no choices made here.",
+    # The seed's policy form and search box H (Section III), shared by every policy search, and the
+    # seed's step size for its Algorithm 1.
+    settings={
+        "*": {"parametrisation": "companion", "order": 2,
+              "box_low": (-0.2, -0.2, -40.0, 0.0), "box_high": (0.0, 0.0, 0.0, 40.0)},
+        "rl-search": {"step": 1e-6},
+    },
 )

@@ -56,4 +56,11 @@ ENTRY = Problem(
         "theta_upper": [1.0, 0.0, 2.0, 0.0, 0.3, 0.0],
     },
     notes="Data as printed in the seed; no choices made here.",
+    # The seed's policy form and search box H (Section III), shared by every policy search, and the
+    # seed's step size for its Algorithm 1.
+    settings={
+        "*": {"parametrisation": "controllable", "order": 3,
+              "box_low": (0.0, -2.0, 0.0, -0.1, 0.0, -0.3), "box_high": (1.0, 0.0, 2.0, 0.0, 0.3, 0.0)},
+        "rl-search": {"step": 1e-2},
+    },
 )
