@@ -125,6 +125,9 @@ def cmd_list(args: argparse.Namespace, argv: Sequence[str]) -> int:
         p = problems.get(name)
         out.append(f"  {name:<18} {p.n_states}/{p.n_inputs}/{p.n_outputs}  {p.title}  "
                    f"[{problems.registry().source(name)}]")
+        for scope, values in p.settings.items():  # what the problem sets for the methods (Problem.settings)
+            where = "every method declaring it" if scope == "*" else scope
+            out.extend(f"      sets {key} = {value!r}  [{where}]" for key, value in values.items())
     out.append("")
     out.append("Methods:")
     for name in methods.names():

@@ -44,6 +44,7 @@ import numpy as np
 import scipy.linalg
 
 import problems
+from bench.harness.runner import resolve
 from bench.toolkit.oracle import PolicyOracle, closed_loop_data
 from bench.toolkit.policies import Parametrisation, make
 from methods.rl_search import RlSearch
@@ -58,7 +59,7 @@ def case(n_cl: int) -> tuple[problems.Problem, Parametrisation, np.ndarray, np.n
     """Problem, policy form and box for closed-loop order ``n_cl``."""
     if n_cl in SEED_PROBLEMS:
         name = SEED_PROBLEMS[n_cl]
-        d = RlSearch().defaults_for(name)
+        d = resolve(RlSearch(), name)  # the problem's own form and box (its settings)
         par = make(d["parametrisation"], d["order"])
         return problems.get(name), par, np.array(d["box_low"], float), np.array(d["box_high"], float)
     par = make("companion", 2)

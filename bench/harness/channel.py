@@ -1,6 +1,6 @@
 """The pipe between the harness and an isolated model-free method: framing and what may cross it.
 
-Messages are pickles written back to back on a byte stream. What the harness reads from the method's
+Messages are length-prefixed pickles on a byte stream. What the harness reads from the method's
 process is unpickled by `Channel` with an allowlist (`ALLOWED`): built-in containers and numbers, numpy
 arrays and scalars, and the few lqgbench types an oracle call or a result needs (`Controller`, the
 policy forms of `bench.toolkit.policies`, `Synthesis`). Anything else is refused, so a method cannot
@@ -13,6 +13,7 @@ from __future__ import annotations
 import builtins
 import importlib
 import io
+import os
 import pickle
 from dataclasses import dataclass
 from typing import Any, BinaryIO
@@ -86,30 +87,49 @@ class ErrorReport:
 class Channel:
     """One end of the pipe: `send` a message, `receive` the next.
 
+    Each message is an 8-byte little-endian length and a pickle of that many bytes, written and read
+    with one system call where the pipe allows (a round trip of a policy batch costs about 0.1 ms
+    more than the oracle itself: ``benchmarks/isolation_overhead.py``).
+
     Parameters
     ----------
     reader, writer : binary file objects
-        The two directions.
+        The two directions (only their file descriptors are used).
     trusted : bool
         Whether what is read comes from the harness (unpickled as is) or from a method's process
         (unpickled through the allowlist).
     """
 
     def __init__(self, reader: BinaryIO, writer: BinaryIO, *, trusted: bool) -> None:
-        self._reader = reader
-        self._writer = writer
+        self._streams = (reader, writer)  # kept open for as long as the channel lives
+        self._in = reader.fileno()
+        self._out = writer.fileno()
         self._trusted = trusted
 
     def send(self, *message: Any) -> None:
-        """Write one message (a tuple) and flush it."""
-        pickle.dump(message, self._writer, protocol=pickle.HIGHEST_PROTOCOL)
-        self._writer.flush()
+        """Write one message (a tuple)."""
+        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        view = memoryview(len(data).to_bytes(8, "little") + data)
+        while view:
+            view = view[os.write(self._out, view):]
 
     def receive(self) -> tuple[Any, ...]:
         """The next message; `EOFError` when the other side has gone."""
+        size = int.from_bytes(self._read(8), "little")
+        data = self._read(size)
         if self._trusted:
-            return pickle.load(self._reader)
-        return _AllowlistUnpickler(self._reader).load()
+            return pickle.loads(data)
+        return _AllowlistUnpickler(io.BytesIO(data)).load()
+
+    def _read(self, size: int) -> bytes:
+        chunks, left = [], size
+        while left:
+            chunk = os.read(self._in, left)
+            if not chunk:
+                raise EOFError("the other end of the channel has gone")
+            chunks.append(chunk)
+            left -= len(chunk)
+        return b"".join(chunks)
 
 
 def check_crossable(obj: Any) -> None:
