@@ -19,23 +19,28 @@ import time
 import traceback
 from typing import Any
 
-from bench.harness.channel import Channel, ErrorReport
+from bench.harness.channel import Channel, ErrorReport, Memo
 from bench.harness.store import to_jsonable
 from bench.toolkit.environment import Environment
 from bench.toolkit.method import Synthesis
+from bench.toolkit.policies import Parametrisation
 
 
 class _RemoteOracle:
-    """One oracle of the harness's environment, answered over the pipe."""
+    """One oracle of the harness's environment, answered over the pipe (a policy form crosses once per
+    cell: `bench.harness.channel.Ref`)."""
 
-    __slots__ = ("_channel", "_name")
+    __slots__ = ("_channel", "_name", "_memo")
 
-    def __init__(self, channel: Any, name: str) -> None:
+    def __init__(self, channel: Any, name: str, memo: Memo) -> None:
         self._channel = channel
         self._name = name
+        self._memo = memo
 
     def __call__(self, *args: Any) -> Any:
-        self._channel.send("call", self._name, args)
+        new: list[tuple[int, Any]] = []
+        args = tuple(self._memo.refer(a, a.key, new) if isinstance(a, Parametrisation) else a for a in args)
+        self._channel.send("call", self._name, args, new)
         kind, value = self._channel.receive()
         if kind == "error":
             raise value.rebuild()
@@ -51,7 +56,8 @@ def _watch_parent(parent: int) -> None:
 
 
 def _run(channel: Any, method: Any, spec: Any, offers: tuple[str, ...], params: Any, seed: int) -> None:
-    env = Environment(spec, {name: _RemoteOracle(channel, name) for name in offers})
+    memo = Memo()
+    env = Environment(spec, {name: _RemoteOracle(channel, name, memo) for name in offers})
     try:
         synthesis = method.synthesize(env, params, seed)
     except Exception as exc:  # noqa: BLE001 - the harness writes the failed row

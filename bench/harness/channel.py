@@ -31,8 +31,10 @@ ALLOWED: dict[str, frozenset[str]] = {
     "bench.kernel.controller": frozenset({"Controller"}),
     "bench.toolkit.policies": frozenset({"Parametrisation", "_Term"}),
     "bench.toolkit.method": frozenset({"Synthesis"}),
-    "bench.harness.channel": frozenset({"ErrorReport"}),
+    "bench.harness.channel": frozenset({"ErrorReport", "Ref"}),
 }
+# Bytes asked of the pipe per read (a message and its length usually arrive in one).
+_READ_CHUNK = 1 << 16
 #: Exception types rebuilt by name on the receiving side (others arrive as `RuntimeError`).
 _ERROR_MODULES = ("builtins", "bench.kernel.errors")
 
@@ -47,6 +49,28 @@ class _AllowlistUnpickler(pickle.Unpickler):
             return super().find_class(module, name)
         raise RefusedObjectError(f"{module}.{name} may not cross the model-free boundary (allowed: numbers, "
                                  f"strings, containers, numpy arrays, Controller, policy forms, Synthesis)")
+
+
+@dataclass(frozen=True)
+class Ref:
+    """An object sent earlier over the same channel (a policy form, which most oracle calls repeat),
+    by its number: it crosses once per cell instead of with every call."""
+
+    index: int
+
+
+class Memo:
+    """The sending side of `Ref`: objects by value key, each numbered when first sent."""
+
+    def __init__(self) -> None:
+        self._index: dict[Any, int] = {}
+
+    def refer(self, obj: Any, key: Any, new: list[tuple[int, Any]]) -> Ref:
+        """A `Ref` to ``obj`` (known by ``key``); appended to ``new`` the first time."""
+        if key not in self._index:
+            self._index[key] = len(self._index)
+            new.append((self._index[key], obj))
+        return Ref(self._index[key])
 
 
 @dataclass(frozen=True)
@@ -105,6 +129,7 @@ class Channel:
         self._in = reader.fileno()
         self._out = writer.fileno()
         self._trusted = trusted
+        self._pending = bytearray()  # read from the pipe beyond the last message
 
     def send(self, *message: Any) -> None:
         """Write one message (a tuple)."""
@@ -122,14 +147,14 @@ class Channel:
         return _AllowlistUnpickler(io.BytesIO(data)).load()
 
     def _read(self, size: int) -> bytes:
-        chunks, left = [], size
-        while left:
-            chunk = os.read(self._in, left)
+        while len(self._pending) < size:
+            chunk = os.read(self._in, max(size - len(self._pending), _READ_CHUNK))
             if not chunk:
                 raise EOFError("the other end of the channel has gone")
-            chunks.append(chunk)
-            left -= len(chunk)
-        return b"".join(chunks)
+            self._pending += chunk
+        data = bytes(self._pending[:size])
+        del self._pending[:size]
+        return data
 
 
 def check_crossable(obj: Any) -> None:
@@ -137,4 +162,4 @@ def check_crossable(obj: Any) -> None:
     _AllowlistUnpickler(io.BytesIO(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))).load()
 
 
-__all__ = ["ALLOWED", "Channel", "ErrorReport", "RefusedObjectError", "check_crossable"]
+__all__ = ["ALLOWED", "Channel", "ErrorReport", "Memo", "Ref", "RefusedObjectError", "check_crossable"]

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from bench.harness.channel import Channel, ErrorReport, RefusedObjectError
+from bench.harness.channel import Channel, ErrorReport, Ref, RefusedObjectError
 from bench.kernel.errors import MethodError
 from bench.toolkit.environment import Environment, Usage
 from bench.toolkit.method import Method, Synthesis
@@ -157,8 +157,15 @@ def run_isolated(method: Method, env: Environment, params: Mapping[str, Any], se
                           f"({type(exc).__name__}: {exc}); define its class at module level") from None
     agent = _acquire()
     reusable = False
+    forms: dict[int, Any] = {}  # policy forms the agent has sent, by number (`Ref`)
     try:
-        agent.channel.send("run", blob, env.spec, env.offers(), dict(params), int(seed))
+        message = ("run", blob, env.spec, env.offers(), dict(params), int(seed))
+        try:
+            agent.channel.send(*message)
+        except OSError:  # an idle agent that died since it was kept: start another
+            agent.kill()
+            agent = AgentProcess()
+            agent.channel.send(*message)
         while True:
             try:
                 message = agent.channel.receive()
@@ -170,8 +177,10 @@ def run_isolated(method: Method, env: Environment, params: Mapping[str, Any], se
                                   f"a result") from None
             kind = message[0]
             if kind == "call":
-                _, oracle, args = message
+                _, oracle, args, new = message
                 try:
+                    forms.update(new)
+                    args = tuple(forms[a.index] if isinstance(a, Ref) else a for a in args)
                     value = env.call(str(oracle), *args)
                 except Exception as exc:  # noqa: BLE001 - raised again in the method's process
                     agent.channel.send("error", ErrorReport.of(exc))
