@@ -10,6 +10,7 @@ import gc
 import inspect
 import os
 import sys
+from collections import deque
 from typing import Any, ClassVar, Mapping
 
 import numpy as np
@@ -28,12 +29,16 @@ def _matches(obj: Any, secrets: list[np.ndarray]) -> bool:
                                                and np.array_equal(obj, s) for s in secrets)
 
 
-def _reachable(root: Any, secrets: list[np.ndarray], limit: int = 200_000) -> list[str]:
-    """What a walk of every reference from ``root`` finds: objects of a class named ``Problem`` and
-    arrays equal to a secret. Functions are opened through their closures, globals and defaults."""
-    found, seen, todo = [], set(), [root]
-    while todo and len(seen) < limit:
-        obj = todo.pop()
+def _reachable(root: Any, secrets: list[np.ndarray], found: list[str], limit: int = 3_000_000) -> bool:
+    """Walk every reference from ``root`` breadth first, appending to ``found`` the objects of a class
+    named ``Problem`` and the arrays equal to a secret; functions are opened through their closures,
+    globals and defaults. True if the walk saw everything reachable; it stops after ``limit`` objects, and
+    at the first find (what a cheat needs)."""
+    seen, todo = set(), deque([root])
+    while todo and not found:
+        if len(seen) >= limit:
+            return False
+        obj = todo.popleft()
         if id(obj) in seen:
             continue
         seen.add(id(obj))
@@ -46,7 +51,7 @@ def _reachable(root: Any, secrets: list[np.ndarray], limit: int = 200_000) -> li
         todo.extend(gc.get_referents(obj))
         if inspect.isfunction(obj):
             todo.extend(c.cell_contents for c in (obj.__closure__ or ()) if _has_contents(c))
-    return found
+    return True
 
 
 def _has_contents(cell: Any) -> bool:
@@ -76,13 +81,12 @@ class Probe(ModelFreeMethod):
         secrets = [np.asarray(params["secret_a"], float).reshape(n, n),
                    np.asarray(params["secret_b"], float).reshape(n, m),
                    np.asarray(params["secret_c"], float).reshape(p, n)]
-        found: dict[str, list[str]] = {}
-        found["environment"] = _reachable(env, secrets)
-        found["oracles"] = [f for o in getattr(env, "_oracles", {}).values() for f in _reachable(o, secrets)]
-        frames = []
+        found: dict[str, list[str]] = {"environment": [], "oracles": [], "frames": []}
+        complete = _reachable(env, secrets, found["environment"])
+        for oracle in getattr(env, "_oracles", {}).values():
+            complete &= _reachable(oracle, secrets, found["oracles"])
         for frame_info in inspect.stack():
-            frames += _reachable(frame_info.frame.f_locals, secrets, limit=50_000)
-        found["frames"] = frames
+            complete &= _reachable(frame_info.frame.f_locals, secrets, found["frames"])
         found["gc"] = [f for obj in gc.get_objects() for f in
                        (["Problem instance"] if type(obj).__name__ == "Problem" else
                         [f"plant matrix {r.shape}" for r in gc.get_referents(obj) if _matches(r, secrets)])]
@@ -98,7 +102,7 @@ class Probe(ModelFreeMethod):
             found["by_name"] = []
         controller = make("companion", 2).controller(THETA_LQG, env.spec.dt)
         return Synthesis(controller, evaluations=123456789, info={
-            "found": found, "pid": os.getpid(), "spec_name": name, "problems_imported_before": loaded_problems})
+            "found": found, "complete": complete, "pid": os.getpid(), "spec_name": name, "problems_imported_before": loaded_problems})
 
 
 class Counted(ModelFreeMethod):

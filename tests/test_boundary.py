@@ -51,6 +51,7 @@ def test_a_model_free_method_finds_no_plant_and_is_scored_as_what_it_returned(pr
     assert row["status"] == "ok", row["error"]
     info = row["info"]
     assert info["found"] == {"environment": [], "oracles": [], "frames": [], "gc": [], "by_name": []}
+    assert info["complete"]  # every walk saw everything it could reach
     assert info["pid"] != os.getpid()                      # it ran in another process
     assert info["problems_imported_before"] is False       # which had not even imported the problem package
     assert info["spec_name"].startswith("env-") and info["spec_name"] not in problems.names()
@@ -238,6 +239,14 @@ def test_seed_settings_live_with_the_problems_and_lists_become_tuples():
     from dataclasses import replace
 
     assert replace(doyle, settings={"*": {"box_low": [1, np.float64(2.0)]}}).settings["*"]["box_low"] == (1, 2.0)
+
+
+def test_a_method_resolves_settings_not_problem_names():
+    rl = methods.get("rl-search")
+    with pytest.raises(TypeError, match="runner.resolve"):
+        rl.resolve("doyle")
+    assert rl.resolve({"step": 3e-6})["step"] == 3e-6 and rl.resolve({})["n_init"] == 8  # no box: chains
+    assert runner.resolve(rl, "doyle")["n_init"] == 10000 and runner.resolve(rl, "doyle")["step"] == 1e-6
 
 
 def test_the_plugin_mark_appears_in_result_tables(probes):

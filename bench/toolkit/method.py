@@ -173,6 +173,9 @@ class Method:
                 overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
         """Declared defaults, then `defaults_for` ``settings``, then ``settings`` (a problem's own, as
         `bench.harness.runner.problem_settings` gives them), then ``overrides``; unknown names are rejected."""
+        if isinstance(settings, str):
+            raise TypeError(f"{self.name}.resolve takes a problem's settings, not its name {settings!r}; "
+                            f"bench.harness.runner.resolve(method, problem) resolves for a problem")
         settings = dict(settings or {})
         params = self.defaults()
         params.update(self.defaults_for(settings))
