@@ -16,6 +16,7 @@ or a method's exception (a timeout, an interruption, a broken pipe).
 
 from __future__ import annotations
 
+import atexit
 import pickle
 import subprocess
 import sys
@@ -119,11 +120,15 @@ def _release(agent: AgentProcess) -> None:
 
 
 def shutdown() -> None:
-    """Close every idle agent of this process (they also exit on their own when it ends)."""
+    """Close every idle agent of this process (registered to run at exit; an agent whose harness dies
+    without it exits on its own within a second)."""
     with _LOCK:
         agents, _IDLE[:] = list(_IDLE), []
     for agent in agents:
         agent.close()
+
+
+atexit.register(shutdown)
 
 
 def run_isolated(method: Method, env: Environment, params: Mapping[str, Any], seed: int) -> IsolatedResult:
