@@ -113,6 +113,33 @@ def test_example_model_free_method_runs_from_the_environment_only(site, tmp_path
     assert sampled["solver_status"] == "budget: 50 draws, 20 random-search steps (rollout oracle)"
 
 
+def test_example_model_free_method_gives_the_same_rows_isolated_and_in_process(site, tmp_path):
+    """The plugin's `random-search` (both oracles) run in its isolated process and in the harness's own
+    give the same controller, cost and counts for the same seed."""
+    script = """
+import json, sys
+from bench.harness import runner, suites
+cells = runner.plan(suites.get("quick").entries, problems=["first-order"], methods=["random-search"], seeds=[1],
+                    params={"oracle": ["cost", "rollout"], "draws": ["40"], "steps": ["10"]})
+out = []
+for cell in cells:
+    a, b = runner.run_cell(cell), runner.run_cell(cell, isolate=False)
+    keys = ("status", "controller", "cost", "oracle_evaluations", "oracle_rollouts", "oracle_steps", "evaluations")
+    out.append([cell.params["oracle"], a["status"], [a[k] == b[k] for k in keys], a["oracle_evaluations"],
+                a["evaluations"]])
+sys.stdout.write(json.dumps(out))
+"""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), str(REPO)]))
+    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    results = json.loads(proc.stdout)
+    assert sorted(r[0] for r in results) == ["cost", "rollout"]
+    for oracle, status, same, counted, claimed in results:
+        assert status == "ok" and all(same), (oracle, same)
+        assert counted == claimed > 0
+
+
 def test_broken_plugin_is_listed_not_fatal(site, tmp_path):
     broken = install_dist(tmp_path / "broken", "lqgbench-broken-plugin", "0.1",
                           {"lqgbench.methods": {"exploding": "lqgbench_broken_plugin:Method"},
