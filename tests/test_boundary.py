@@ -22,6 +22,7 @@ from bench.harness import isolation, runner, suites
 from bench.harness.executors import make_executor
 from bench.harness.store import Store
 from bench.kernel.errors import InvalidDataError, InvalidProblemError, UnknownNameError
+from bench.kernel.registry import Registry
 from bench.report.tables import show
 from bench.toolkit.method import ModelFreeMethod, Synthesis
 from bench.toolkit.policies import make
@@ -127,21 +128,31 @@ def test_a_crash_a_refused_object_and_an_unpicklable_method_are_failed_rows(prob
 
 
 class Sleeper(ModelFreeMethod):
+    """Writes its process id to ``pid_file``, then sleeps past any timeout."""
+
     name: ClassVar[str] = "t-sleeper"
     stochastic: ClassVar[bool] = False
+    parameters: ClassVar[dict[str, Any]] = {"pid_file": ""}
 
     def synthesize(self, env, params, seed):
+        with open(params["pid_file"], "w") as handle:
+            handle.write(str(os.getpid()))
         time.sleep(60)
         raise AssertionError("not reached")
 
 
 def test_a_timeout_stops_the_isolated_process(monkeypatch, tmp_path):
     _register(monkeypatch, methods.registry(), "t-sleeper", Sleeper(), "plugin tests")
-    before = set(isolation._IDLE)
+    pid_file = tmp_path / "pid"
     t0 = time.perf_counter()
-    (row,) = list(make_executor("serial", jobs=1, timeout=2).run([_cell("doyle", "t-sleeper")], runner.run_cell))
+    (row,) = list(make_executor("serial", jobs=1, timeout=2).run(
+        [_cell("doyle", "t-sleeper", {"pid_file": str(pid_file)})], runner.run_cell))
     assert row["status"] == "timeout" and time.perf_counter() - t0 < 20
-    assert set(isolation._IDLE) <= before  # the agent that timed out is not kept for the next cell
+    pid = int(pid_file.read_text())
+    assert pid != os.getpid()
+    with pytest.raises(ProcessLookupError):  # the agent that ran it was killed (and reaped), not kept
+        os.kill(pid, 0)
+    assert all(agent.process.pid != pid for agent in isolation._IDLE)
 
 
 # --------------------------------------------------------------------------- settings carried by problems
@@ -229,13 +240,23 @@ def test_problem_settings_are_validated(settings, field):
     assert info.value.field == field
 
 
+def test_settings_are_read_without_building_a_lazy_problem_and_lazy_ones_carry_none(monkeypatch):
+    from dataclasses import replace
+
+    fresh = Registry("problem", "problems.catalog", "lqgbench.problems", problems._validate, problems._validate_lazy)
+    monkeypatch.setattr(problems, "_REGISTRY", fresh)
+    assert problems.settings("AC1") == {} and fresh.built("AC1") is None  # COMPleib: not built for it
+    assert problems.settings("doyle")["rl-search"] == {"step": 1e-6} and fresh.built("doyle") is not None
+    doyle = problems.get("doyle")
+    with pytest.raises(TypeError, match="declared lazily"):
+        problems._validate_lazy(lambda: replace(doyle, settings={"*": {"order": 2}}))
+
+
 def test_seed_settings_live_with_the_problems_and_lists_become_tuples():
     doyle = problems.get("doyle")
     assert doyle.settings == {"*": {"parametrisation": "companion", "order": 2,
                                     "box_low": (-0.2, -0.2, -40.0, 0.0), "box_high": (0.0, 0.0, 0.0, 40.0)},
                               "rl-search": {"step": 1e-6}}
-    assert problems.settings("AC1") == {}  # a lazily declared family carries none, and is not built for it
-    assert problems.registry().built("AC1") is None or problems.get("AC1").settings == {}
     from dataclasses import replace
 
     assert replace(doyle, settings={"*": {"box_low": [1, np.float64(2.0)]}}).settings["*"]["box_low"] == (1, 2.0)
