@@ -32,7 +32,7 @@ Algorithm (what was measured to work; see docs/baselines.md)
    frequency set ``{w_k}``: a coarse grid (linear and logarithmic in ``w Ts`` on ``(0, pi]``)
    plus, after each SLSQP solve, the exact peak frequency of the result found by
    `bench.kernel.lti.hinf_norm`; SLSQP is re-run from the result until the exact margin meets the target
-   (at most ``_ROUNDS`` rounds), after phase 1, which raises the grid margin of a start below target
+   (at most 30 rounds; `bench.toolkit.margin_search`), after phase 1, which raises the grid margin of a start below target
    (SLSQP in epigraph form, stopped once 5% above target).
    ``alpha_c = alpha_t (1 + 1e-6)`` so that SLSQP's own constraint tolerance cannot leave the exact
    margin below target. Constraint gradients are exact:
@@ -57,7 +57,6 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 
 from bench.kernel import blas_threads
 from bench.kernel.errors import MethodError
@@ -65,7 +64,8 @@ from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.margins import alpha_of, m_d_of, sensitivity_disk_margin
 from bench.kernel.scoring import closed_loop, score
 from bench.toolkit.environment import make_environment
-from bench.toolkit.frequencies import add_peaks, frequency_grid
+from bench.toolkit.frequencies import frequency_grid
+from bench.toolkit.margin_search import solve_start
 from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
 from bench.toolkit.oracle import PolicyOracle
 from bench.toolkit.parameters import Param
@@ -83,19 +83,6 @@ from bench.toolkit.targets import (
     disk_margin_target,
 )
 
-# Tightening of the constraint relative to the target (absorbs SLSQP's feasibility tolerance).
-_TIGHTEN = 1e-6
-# Largest extra tightening (relative, in alpha) used when a solve ends just below target.
-_TIGHTEN_MAX = 1e-4
-# Phase 1 stops once the grid margin exceeds the target by this factor (room for phase 2).
-_PHASE1_SLACK = 1.05
-# Spectral-radius bound imposed on every iterate.
-_RHO_MAX = 1.0 - 1e-6
-# Most SLSQP re-solves per start after adding the exact peak frequency.
-_ROUNDS = 30
-# Objective returned at an unstable trial point (log J/J_lqg is O(1) to O(10) where stable).
-_UNSTABLE_F = 1e3
-
 
 class _Loop:
     """Closed-loop quantities of one parametrised policy: cost, sensitivity peaks, their gradients."""
@@ -103,7 +90,8 @@ class _Loop:
     def __init__(self, problem: Any, par: Parametrisation) -> None:
         self.problem, self.par = problem, par
         self.oracle = PolicyOracle(problem, par, jit=False)
-        self.j_lqg = lqg_solution(problem).cost
+        self.j_lqg = self.j_ref = lqg_solution(problem).cost
+        self.radius = self.spectral_radius
         self.m = problem.n_inputs
         self._fit_polynomial()
 
@@ -231,144 +219,6 @@ class _Loop:
         return float(dm.alpha), float(dm.frequency) * self.problem.Ts
 
 
-def _sensitivity_constraints(loop: _Loop, to_theta: Any, width: np.ndarray, freqs: np.ndarray,
-                             scale: float) -> dict[str, Any]:
-    """SLSQP constraint ``1 - scale sigma_k >= 0`` on ``freqs`` and ``rho <= _RHO_MAX``, in ``u`` coordinates.
-
-    At an unstable point the frequency response is not the sensitivity, so every sensitivity
-    constraint is reported violated (value <= -1), which makes SLSQP's line search back off.
-    """
-    def fun(u: np.ndarray) -> np.ndarray:
-        th = to_theta(u)
-        sig, _ = loop.sensitivity_peaks(th, freqs, grad=False)
-        rho, _ = loop.spectral_radius(th, grad=False)
-        c = 1.0 - scale * sig
-        if rho >= 1.0:
-            c = np.minimum(c, -1.0)
-        return np.concatenate([c, [_RHO_MAX - rho]])
-
-    def jac(u: np.ndarray) -> np.ndarray:
-        th = to_theta(u)
-        _, g = loop.sensitivity_peaks(th, freqs)
-        _, gr = loop.spectral_radius(th)
-        return np.vstack([-scale * g, -gr[None]]) * width[None]
-
-    return {"type": "ineq", "fun": fun, "jac": jac}
-
-
-def _raise_margin(loop: _Loop, u0: np.ndarray, to_theta: Any, width: np.ndarray, freqs: np.ndarray,
-                  alpha_goal: float, maxiter: int) -> tuple[np.ndarray, int]:
-    """Phase 1 for a start below target: maximise the grid margin until it exceeds ``alpha_goal``.
-
-    Epigraph form over ``(u, s)``: minimise ``s`` subject to ``s - log sigma_k(u) >= 0`` on ``freqs``
-    and the spectral-radius bound; stopped (callback) as soon as ``max_k sigma_k <= 1/alpha_goal``.
-    """
-    n = u0.size
-
-    def fun(v: np.ndarray) -> np.ndarray:
-        th = to_theta(v[:n])
-        sig, _ = loop.sensitivity_peaks(th, freqs, grad=False)
-        rho, _ = loop.spectral_radius(th, grad=False)
-        c = v[n] - np.log(sig)
-        if rho >= 1.0:
-            c = np.minimum(c, -1.0)
-        return np.concatenate([c, [_RHO_MAX - rho]])
-
-    def jac(v: np.ndarray) -> np.ndarray:
-        th = to_theta(v[:n])
-        sig, g = loop.sensitivity_peaks(th, freqs)
-        _, gr = loop.spectral_radius(th)
-        top = np.hstack([-(g / sig[:, None]) * width[None], np.ones((sig.size, 1))])
-        return np.vstack([top, np.append(-gr * width, 0.0)[None]])
-
-    sig0, _ = loop.sensitivity_peaks(to_theta(u0), freqs, grad=False)
-    best = [float(np.max(sig0)), u0.copy()]  # lowest grid peak among stable iterates
-
-    def stop(v: np.ndarray) -> None:
-        th = to_theta(v[:n])
-        if loop.spectral_radius(th, grad=False)[0] < _RHO_MAX:
-            peak = float(np.max(loop.sensitivity_peaks(th, freqs, grad=False)[0]))
-            if peak < best[0]:
-                best[:] = [peak, v[:n].copy()]
-            if peak * alpha_goal <= 1.0:
-                raise StopIteration
-
-    v0 = np.append(u0, np.log(best[0]))
-    res = scipy.optimize.minimize(lambda v: (v[n], np.eye(n + 1)[n]), v0, jac=True, method="SLSQP",
-                                  constraints=[{"type": "ineq", "fun": fun, "jac": jac}], callback=stop,
-                                  options={"maxiter": maxiter, "ftol": 1e-10})
-    return best[1], int(res.nit)
-
-
-def _solve_start(loop: _Loop, theta0: np.ndarray, centre: np.ndarray, width: np.ndarray, alpha_t: float,
-                 grid: np.ndarray, maxiter: int) -> dict[str, Any]:
-    """Phase 1 (if needed), then SLSQP with frequency-set refinement; the local result and its exact margin."""
-    tighten = _TIGHTEN
-    freqs = grid.copy()
-    to_theta = lambda u: centre + width * u  # noqa: E731
-    cache: dict[bytes, tuple[float, np.ndarray]] = {}
-
-    def objective(u: np.ndarray) -> tuple[float, np.ndarray]:
-        key = u.tobytes()
-        if key not in cache:
-            J, g = loop.cost(to_theta(u))
-            if not math.isfinite(J):
-                cache[key] = (_UNSTABLE_F, np.zeros_like(u))
-            else:
-                cache[key] = (math.log(J / loop.j_lqg), g * width / J)
-        return cache[key]
-
-    u = (theta0 - centre) / width
-    iterations = 0
-    sig0, _ = loop.sensitivity_peaks(theta0, freqs, grad=False)
-    phase1 = bool(np.max(sig0) * alpha_t > 1.0)
-    if phase1:
-        u, it = _raise_margin(loop, u, to_theta, width, freqs, alpha_t * _PHASE1_SLACK, maxiter)
-        iterations += it
-    best: dict[str, Any] = {}
-
-    def record(u: np.ndarray) -> tuple[float, float]:
-        """Exact margin at ``u``; keep ``u`` if it meets the target and is the cheapest so far."""
-        theta = to_theta(u)
-        alpha, w_peak = loop.exact_alpha(theta)
-        if alpha >= alpha_t:
-            J, _ = loop.cost(theta)
-            if math.isfinite(J) and J < best.get("J", math.inf):
-                best.update(theta=theta, J=J, alpha=alpha)
-        return alpha, w_peak
-
-    status, success, rounds = "", False, 0
-    alpha, w_peak = 0.0, math.nan
-    if phase1:
-        # Phase 1 may stop below target (its iteration limit, or a stalled line search on a badly
-        # scaled form: two-mass-spring's companion-4); the rounds below still start from its result.
-        record(u)
-    for rounds in range(1, _ROUNDS + 1):
-        con = _sensitivity_constraints(loop, to_theta, width, freqs, alpha_t * (1.0 + tighten))
-        res = scipy.optimize.minimize(objective, u, jac=True, method="SLSQP", constraints=[con],
-                                      options={"maxiter": maxiter, "ftol": 1e-10})
-        iterations += int(res.nit)
-        status, success = str(res.message), bool(res.success)
-        u = res.x
-        alpha, w_peak = record(u)
-        if alpha >= alpha_t or not math.isfinite(w_peak):
-            break
-        deficit = 1.0 - alpha / alpha_t
-        if deficit < _TIGHTEN_MAX:
-            # Nearly feasible (a peak between imposed frequencies, or SLSQP's own tolerance):
-            # tighten by twice the shortfall as well as adding the peak.
-            tighten = max(tighten, min(_TIGHTEN_MAX, 2.0 * deficit))
-        freqs = add_peaks(freqs, w_peak)
-    if best:
-        return {**best, "feasible": True, "iterations": iterations, "rounds": rounds, "status": status,
-                "success": success, "n_freqs": int(freqs.size), "phase1": phase1}
-    theta = to_theta(u)
-    J, _ = loop.cost(theta)
-    return {"theta": theta, "J": J, "alpha": alpha, "feasible": False, "iterations": iterations,
-            "rounds": rounds, "status": status, "success": success, "n_freqs": int(freqs.size),
-            "phase1": phase1}
-
-
 class StructuredFrontier(ModelBasedMethod):
     """Fixed-order policy of least exact LQG cost with disk margin >= target (multi-start SLSQP)."""
 
@@ -420,7 +270,7 @@ class StructuredFrontier(ModelBasedMethod):
         starts = stable[:n_starts]
         grid = frequency_grid(n_freq)
         with blas_threads.limited(1):  # every matrix here is small: one BLAS thread is 10x faster on 2 cores
-            results = [_solve_start(loop, th, centre, width, alpha_t, grid, maxiter) for th in starts]
+            results = [solve_start(loop, th, centre, width, alpha_t, grid, maxiter) for th in starts]
         feasible = [r for r in results if r["feasible"]]
         if not feasible:
             best_alpha = max(r["alpha"] for r in results)

@@ -2,7 +2,9 @@
 
 `Environment` is what a model-free method receives. Its public surface is the interface (``spec``:
 input, output and state counts, sample time, an opaque id) and oracles that answer with costs
-(negative rewards), exact reward gradients for a parametrised policy, or rollouts. Every answer
+(negative rewards), exact reward gradients for a parametrised policy, rollouts, and the loop's
+response to a probe added at the plant input (exact, or from simulated experiments:
+`bench.toolkit.probe`). Every answer
 goes through one `Meter`, which counts evaluations, rollouts and environment steps.
 
 `make_environment` builds one around a `Problem`, its oracles closing over the plant. Under the
@@ -25,6 +27,14 @@ from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.scoring import exact_cost
 from bench.toolkit.oracle import cached_oracle
+from bench.toolkit.probe import (
+    Peak,
+    ProbeResult,
+    SensitivityResult,
+    exact_peak,
+    exact_sensitivity,
+    probe_sensitivity,
+)
 from bench.toolkit.rollout import LinearPlant, rollout_costs
 
 
@@ -86,11 +96,22 @@ def _rollout_usage(args: tuple[Any, ...], result: Any) -> tuple[int, int, int]:
     return len(ctrls), n, n * (int(burn_in) + int(steps))
 
 
+def _probe_usage(args: tuple[Any, ...], result: Any) -> tuple[int, int, int]:
+    ctrls, _freqs, period, periods, burn_in = args[:5]
+    experiments = len(ctrls) * int(result.response.shape[-1])  # one per controller and probed input channel
+    return len(ctrls), experiments, experiments * (int(burn_in) + int(periods) * int(period))
+
+
 #: Per oracle: ``(evaluations, rollouts, steps)`` of one answered call, from its arguments and result.
+#: An exact input sensitivity counts each policy at each frequency (one sinusoidal experiment); a
+#: probe counts one experiment (``rollouts``) per controller and input channel.
 _USAGE: dict[str, Callable[[tuple[Any, ...], Any], tuple[int, int, int]]] = {
     "cost": lambda args, result: (1, 0, 0),
     "policy_cost": lambda args, result: (int(result.cost.shape[0]), 0, 0),
     "rollout": _rollout_usage,
+    "input_sensitivity": lambda args, result: (int(result.response.shape[0] * result.response.shape[1]), 0, 0),
+    "sensitivity_peak": lambda args, result: (int(result.value.shape[0]), 0, 0),
+    "probe": _probe_usage,
 }
 
 
@@ -210,6 +231,44 @@ class Environment:
         """
         return self.call("policy_cost", parametrisation, theta, gain, var, gradient, discount)
 
+    def input_sensitivity(self, parametrisation: "Parametrisation", theta: np.ndarray,  # noqa: F821
+                          frequencies: Sequence[float] | np.ndarray, *,
+                          gradient: bool = True) -> SensitivityResult:
+        """Exact input sensitivity ``S_i(e^{j w})`` of a batch of policies and ``d S_i / d theta``.
+
+        ``S_i`` maps a probe added at the plant input to the input the plant receives; its
+        steady-state response to a sinusoid of frequency ``w`` (radians per sample, ``w Ts`` in
+        ``[0, pi]``) is what this returns, without noise (`bench.toolkit.probe.exact_sensitivity`).
+        ``theta`` is (N, n_theta). Each policy at each frequency counts as one evaluation.
+        Returns a `bench.toolkit.probe.SensitivityResult` (NaN responses where the loop is unstable).
+        """
+        return self.call("input_sensitivity", parametrisation, theta, frequencies, gradient)
+
+    def sensitivity_peak(self, controllers: Controller | Sequence[Controller]) -> Peak:
+        """Exact ``||S_i - I/2||_inf`` of controllers and where it peaks (radians per sample).
+
+        The value iterative closed-loop experiments converge to (`bench.toolkit.probe.exact_peak`);
+        its inverse is the symmetric disk size ``alpha`` at the plant input (all channels at once
+        for one input; a lower bound for several). ``inf`` where the loop is unstable. Returns a
+        `bench.toolkit.probe.Peak` of arrays, one entry per controller.
+        """
+        ctrls = [controllers] if isinstance(controllers, Controller) else list(controllers)
+        return self.call("sensitivity_peak", ctrls)
+
+    def probe(self, controllers: Controller | Sequence[Controller], frequencies: Sequence[float] | np.ndarray, *,
+              period: int, periods: int, burn_in: int, amplitude: float, seed: int | None) -> ProbeResult:
+        """Input sensitivities estimated by simulated multisine probe experiments (with the plant's noise).
+
+        One experiment per controller and input channel: the probe (sinusoids of ``amplitude`` on
+        the DFT bins of ``period`` samples nearest to ``frequencies``) is added to that channel,
+        the loop runs ``burn_in + periods * period`` steps from rest, and the per-period DFT
+        ratios give the estimate and its standard error (`bench.toolkit.probe.probe_sensitivity`).
+        Every controller sees the same noise. Counts one evaluation per controller, one rollout per
+        experiment and its steps. Returns a `bench.toolkit.probe.ProbeResult`.
+        """
+        ctrls = [controllers] if isinstance(controllers, Controller) else list(controllers)
+        return self.call("probe", ctrls, frequencies, period, periods, burn_in, amplitude, seed)
+
     def call(self, oracle: str, *args: Any) -> Any:
         """Answer ``oracle`` with positional ``args`` (what the public methods do) and count it.
 
@@ -258,4 +317,17 @@ def make_environment(problem: "Problem", spec: EnvSpec | None = None) -> Environ
         return rollout_costs(plant, ctrls, episodes=episodes, steps=steps, seed=seed, burn_in=burn_in,
                              input_gain=input_gain, b=b, blocks=blocks)
 
-    return Environment(spec or env_spec(problem), {"cost": cost, "policy_cost": policy_cost, "rollout": rollout})
+    def input_sensitivity(par: Any, theta: Any, frequencies: Any, gradient: bool) -> SensitivityResult:
+        return exact_sensitivity(problem, par, theta, frequencies, gradient=gradient)
+
+    def sensitivity_peak(ctrls: Any) -> Peak:
+        return exact_peak(problem, ctrls)
+
+    def probe(ctrls: Any, frequencies: Any, period: int, periods: int, burn_in: int, amplitude: float,
+              seed: Any) -> ProbeResult:
+        return probe_sensitivity(plant, ctrls, frequencies, period=period, periods=periods, burn_in=burn_in,
+                                 amplitude=amplitude, seed=seed)
+
+    return Environment(spec or env_spec(problem), {
+        "cost": cost, "policy_cost": policy_cost, "rollout": rollout, "input_sensitivity": input_sensitivity,
+        "sensitivity_peak": sensitivity_peak, "probe": probe})

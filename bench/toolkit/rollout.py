@@ -203,7 +203,7 @@ def rollout_costs(plant: LinearPlant, controllers: Sequence[Controller], *, epis
         gains = np.broadcast_to(g, (episodes, m))
     else:
         gains = None
-    AK, BK, CK, DK = _stack(ctrls)  # (P,k,k), (P,k,p), (P,m,k), (P,m,p)
+    AK, BK, CK, DK = stack_controllers(ctrls)  # (P,k,k), (P,k,p), (P,m,k), (P,m,p)
     P, k = AK.shape[0], AK.shape[1]
     feedthrough = bool(np.any(DK))
     algebraic = feedthrough and not plant.strictly_proper
@@ -240,8 +240,8 @@ def rollout_costs(plant: LinearPlant, controllers: Sequence[Controller], *, epis
     return out
 
 
-def _stack(ctrls: list[Controller]) -> tuple[np.ndarray, ...]:
-    """Stack controllers, zero-padding to the largest order (padded states stay at zero)."""
+def stack_controllers(ctrls: Sequence[Controller]) -> tuple[np.ndarray, ...]:
+    """``(AK, BK, CK, DK)`` stacked on a first axis, zero-padded to the largest order (padded states stay at 0)."""
     k = max(K.order for K in ctrls)
     m, p = ctrls[0].n_inputs, ctrls[0].n_outputs
     P = len(ctrls)
