@@ -37,6 +37,7 @@ from bench.kernel.errors import InvalidDataError, UnknownNameError
 from bench.kernel.scoring import lqg_reference, score
 from bench.toolkit.environment import env_spec, make_environment
 from bench.toolkit.method import Series, Synthesis, method_id, support_reason
+from bench.toolkit.targets import absolute_target
 
 
 class CellTimeout(BaseException):
@@ -452,8 +453,9 @@ def run_cell(cell: Cell, isolate: bool = True) -> dict[str, Any]:
             synthesis = method.synthesize(problem, params, cell.seed)
         else:  # in a separate process that never sees the problem (bench.harness.isolation)
             env = make_environment(problem, spec)
-            synthesis = (run_isolated(method, env, params, cell.seed).synthesis if isolate
-                         else method.synthesize(env, params, cell.seed))
+            told = absolute_target(method, problem, params)  # a relative target, stated as a number
+            synthesis = (run_isolated(method, env, told, cell.seed).synthesis if isolate
+                         else method.synthesize(env, told, cell.seed))
     except Exception as exc:  # noqa: BLE001 - a failing method is a failed row, not a crashed run
         report = exc.report if isinstance(exc, IsolatedMethodError) else None
         row.update(status="failed", error=report.describe() if report else format_error(exc),

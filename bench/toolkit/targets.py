@@ -3,13 +3,15 @@
 A fixed target (``m_d >= 1.2``) asks nothing of a plant whose LQG controller already has
 ``m_d = 5`` and too much of one near 1, so the frontier methods take their target as a multiple of
 the optimal LQG controller's disk margin ``m_d_LQG`` (`bench.kernel.scoring.lqg_reference`), unless
-an absolute target is given.
+an absolute target is given. For a model-free method the harness resolves a relative target to an
+absolute one before the method runs (`absolute_target`): the method is told the target, never the
+plant's LQG margin as such.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Mapping
 
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.scoring import lqg_reference
@@ -24,6 +26,21 @@ TARGET_PARAMETERS: dict[str, Param] = {
     "m_d": Param(0.0, "absolute target (0: relative); replaces the m_d_factor grid",
                  low=0.0, high=math.inf, supersedes=("m_d_factor",)),
 }
+
+
+def absolute_target(method: Any, problem: Any, params: Mapping[str, Any]) -> dict[str, Any]:
+    """``params`` for a model-free method, with a relative target turned into the absolute ``m_d``.
+
+    A model-free method cannot compute ``m_d_LQG``; a target relative to it is the user's
+    specification, so the harness states it as the number it stands for before the method runs
+    (the row keeps the parameters as given). Model-based methods, and methods that declare no
+    `TARGET_PARAMETERS`, get ``params`` unchanged.
+    """
+    declared = getattr(method, "parameters", {})
+    if (getattr(method, "access", None) != "model-free" or "m_d_factor" not in declared or "m_d" not in declared
+            or params.get("m_d")):
+        return dict(params)
+    return {**params, "m_d": disk_margin_target(problem, 0.0, params["m_d_factor"])}
 
 
 def disk_margin_target(problem: Any, m_d: float, m_d_factor: float) -> float:
