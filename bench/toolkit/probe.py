@@ -264,7 +264,8 @@ def probe_sensitivity(plant: LinearPlant, controllers: Sequence[Controller], fre
         stable = finite if power is None else finite & (power[:, 3] <= growth * power[:, 1])
     U = np.fft.fft(np.where(np.isfinite(u_rec), u_rec, 0.0).reshape(Pc, m, int(periods), int(period), m),
                    axis=3)[:, :, :, distinct, :]                                # (Pc, m_exp, periods, K, m)
-    Dk = amplitude * period / 2.0 * np.exp(1j * phases)                          # the probe's DFT at its bins
+    # The probe's DFT at its bins over a period that starts at t = burn_in (the record's start).
+    Dk = amplitude * period / 2.0 * np.exp(1j * (phases + 2.0 * math.pi * distinct * (int(burn_in) % period) / period))
     est = np.moveaxis(U / Dk[None, None, None, :, None], 1, -1)                  # (Pc, periods, K, m, m_exp)
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged loop's numbers are replaced below
         mean = est.mean(axis=1)
