@@ -95,7 +95,8 @@ def test_stored_counts_are_the_harness_s_and_match_the_calls_made(probes, tmp_pa
 
 def test_isolated_policy_searches_give_the_same_rows_as_in_process():
     tiny = {"rl-search": {"n_init": 3000, "n_steps": 10, "b": 0.2},
-            "rl-rollout": {"n_init": 2, "n_steps": 2, "final_steps": 4000, "final_episodes": 4, "max_draws": 100}}
+            "rl-rollout": {"n_init": 2, "n_steps": 2, "final_steps": 4000, "final_episodes": 4, "max_draws": 100},
+            "rl-robust": {"m_d": 1.4, "n_starts": 1, "maxiter": 30}}
     for name, params in tiny.items():
         cell = _cell("doyle", name, params, seed=3)
         isolated, local = runner.run_cell(cell), runner.run_cell(cell, isolate=False)
