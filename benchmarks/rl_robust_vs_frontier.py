@@ -5,7 +5,9 @@ as given) and one seed where ``structured-frontier`` stored a scored controller:
 reachable by the model-based search of the same policy class. For each ``rl-robust`` oracle found,
 the script prints the cost ratio ``J(rl-robust) / J(structured-frontier)`` of every pair (``failed``
 where rl-robust stored no scored controller), whether rl-robust's scored margin meets the target, and
-the summary: pairs, pairs within 5% and 10%, pairs where it is cheaper, pairs it failed.
+the summary: pairs, pairs within 5% and 10%, pairs where it is cheaper, pairs it failed. For every
+absolute target (``m_d``) it also prints, per problem, the median over seeds of each method's cost
+ratio and the cheapest ``rl-search`` trial (any parameters) whose scored margin is at least the target.
 
 Run: ``python benchmarks/rl_robust_vs_frontier.py --db lqgbench.sqlite [--problems AC1,HE1] [--suite compleib-small]``
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import statistics
 from collections import defaultdict
 from typing import Any
 
@@ -58,6 +61,24 @@ def compare(rows: list[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
     return out
 
 
+def absolute_summary(rows: list[dict[str, Any]], searches: list[dict[str, Any]]) -> list[str]:
+    """Lines: per problem and absolute target, median cost ratios and the cheapest rl-search trial above it."""
+    groups: dict[tuple[str, float], dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        kind, value = _target(r)
+        if kind == "m_d" and _scored(r) and r["status"] != "skipped":
+            label = r["method"] + (f" ({r['params'].get('oracle')})" if r["method"] == "rl-robust" else "")
+            groups[(r["problem"], value)][label].append(r["cost_ratio"] if r["m_d"] >= value * (1 - 1e-9)
+                                                        else math.inf)
+    lines = []
+    for (problem, value), by in sorted(groups.items()):
+        trials = [t["cost_ratio"] for t in searches if t["problem"] == problem and _scored(t) and t["m_d"] >= value]
+        medians = ", ".join(f"{label} {statistics.median(v):.4g} (n={len(v)})" for label, v in sorted(by.items()))
+        best = f"{min(trials):.4g} of {len(trials)} trials at or above" if trials else "no trial reaches it"
+        lines.append(f"{problem} m_d >= {value:g}: {medians}; cheapest rl-search trial {best}")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--db", required=True, help="results file")
@@ -71,6 +92,7 @@ def main() -> None:
         elif args.suite == "compleib-small":
             wanted = list(compleib.small_names())
         rows = store.rows(problem=wanted, method=["rl-robust", "structured-frontier"])
+        searches = store.rows(problem=sorted({r["problem"] for r in rows}), method="rl-search")
     for oracle, pairs in sorted(compare(rows).items()):
         print(f"rl-robust oracle={oracle} against structured-frontier ({len(pairs)} pairs where the frontier "
               f"reached the target)")
@@ -86,6 +108,8 @@ def main() -> None:
               f"cheaper than the frontier {sum(p['ratio'] < 1 - 1e-6 for p in pairs)}, "
               f"below target {sum(not p['met'] and math.isfinite(p['ratio']) for p in pairs)}, "
               f"failed {sum(not math.isfinite(p['ratio']) for p in pairs)}\n")
+    for line in absolute_summary(rows, searches):
+        print(line)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.margins import alpha_of
 from bench.toolkit.environment import make_environment
 from bench.toolkit.frequencies import frequency_grid
+from bench.toolkit.margin_search import _raise_margin, solve_start
 from bench.toolkit.policies import make
 from bench.toolkit.stabilise import anneal, start_points
 from methods.structured_frontier import _Loop
@@ -109,8 +110,6 @@ def test_a_start_whose_phase_one_stalls_below_target_still_reaches_it_in_the_rou
     # two-mass-spring, companion-4, target m_d_LQG x 1.1 = 1.1795, from the second of the four annealed
     # starts of seed 0: phase 1 (grid margin maximised in epigraph form) ends at its iteration limit with
     # m_d 1.08, below target; the SLSQP rounds from there reach the target.
-    from methods.structured_frontier import _raise_margin, _solve_start
-
     p = problems.get("two-mass-spring")
     par = make("companion", 4)
     loop = _Loop(p, par)
@@ -121,7 +120,7 @@ def test_a_start_whose_phase_one_stalls_below_target_still_reaches_it_in_the_rou
     with blas_threads.limited(1):  # as synthesize runs them
         after_phase1, _ = _raise_margin(loop, start, same, ones, grid, alpha_of(target) * 1.05, 200)
         assert loop.exact_alpha(after_phase1)[0] < alpha_of(target)
-        res = _solve_start(loop, start, np.zeros(par.n_theta), ones, alpha_of(target), grid, 200)
+        res = solve_start(loop, start, np.zeros(par.n_theta), ones, alpha_of(target), grid, 200)
     assert res["phase1"] and res["feasible"] and res["rounds"] >= 1
     s = bench.score(p, par.controller(res["theta"], p.Ts))
     assert s.stable and s.m_d >= target * (1 - 1e-9) and s.cost_ratio < 1.3

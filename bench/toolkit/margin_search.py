@@ -78,13 +78,15 @@ _PHASE1_SLACK = 1.05
 _RHO_MAX = 1.0 - 1e-6
 # Most SLSQP re-solves per start after adding the exact peak frequency.
 _ROUNDS = 30
-# Objective returned at an unstable trial point (log J/J_lqg is O(1) to O(10) where stable).
+# Objective returned at an unstable trial point (log J/j_ref is O(1) to O(30) where stable).
 _UNSTABLE_F = 1e3
 
 
 def _sensitivity_constraints(loop: MarginLoop, to_theta: Any, width: np.ndarray, freqs: np.ndarray,
                              scale: float) -> dict[str, Any]:
-    """SLSQP constraint ``1 - scale sigma_k >= 0`` on ``freqs`` and ``rho <= _RHO_MAX``, in ``u`` coordinates.
+    """SLSQP constraint ``1 - scale sigma_k >= 0`` on ``freqs``, in ``u`` coordinates.
+
+    Where the loop has a spectral radius, ``rho <= _RHO_MAX`` is imposed as one more row.
 
     At an unstable point the frequency response is not the sensitivity, so every sensitivity
     constraint is reported violated (value <= -1), which makes SLSQP's line search back off.
