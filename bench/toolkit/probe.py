@@ -40,7 +40,7 @@ from bench.kernel.errors import InvalidDataError
 from bench.kernel.margins import sensitivity_disk_margin
 from bench.kernel.scoring import closed_loop
 from bench.toolkit.policies import Parametrisation
-from bench.toolkit.rollout import LinearPlant, stack_controllers
+from bench.toolkit.rollout import LinearPlant, check_controllers, stack_controllers
 
 
 @dataclass(frozen=True)
@@ -231,22 +231,13 @@ def probe_sensitivity(plant: LinearPlant, controllers: Sequence[Controller], fre
         without bound.
     """
     ctrls = list(controllers)
-    if not ctrls:
-        raise InvalidDataError("controllers", "needs at least one controller")
     for name, value, low in (("period", period, 4), ("periods", periods, 1), ("burn_in", burn_in, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise InvalidDataError(name, f"must be an integer >= {low}, got {value!r}")
     if not (math.isfinite(amplitude) and amplitude > 0):
         raise InvalidDataError("amplitude", f"must be a positive number, got {amplitude!r}")
-    m, p = plant.n_inputs, plant.n_outputs
-    for i, K in enumerate(ctrls):
-        if not isinstance(K, Controller):
-            raise InvalidDataError(f"controllers[{i}]", f"must be a bench.Controller, got {type(K).__name__}")
-        if K.n_inputs != m or K.n_outputs != p:
-            raise InvalidDataError(f"controllers[{i}]", f"maps {K.n_outputs} outputs to {K.n_inputs} inputs; "
-                                                        f"the plant has {p} outputs and {m} inputs")
-        if not math.isclose(K.dt, plant.dt, rel_tol=1e-9):
-            raise InvalidDataError(f"controllers[{i}].dt", f"is {K.dt}, the plant samples at {plant.dt}")
+    check_controllers(plant, ctrls)
+    m = plant.n_inputs
     bins = probe_bins(frequencies, int(period))
     distinct, where = np.unique(bins, return_inverse=True)
     nk = distinct.size

@@ -180,17 +180,8 @@ def rollout_costs(plant: LinearPlant, controllers: Sequence[Controller], *, epis
     if steps % blocks:
         raise InvalidDataError("blocks", f"steps = {steps} is not a multiple of blocks = {blocks}")
     block_len = steps // blocks
-    if not ctrls:
-        raise InvalidDataError("controllers", "needs at least one controller")
-    n, m, p = plant.n_states, plant.n_inputs, plant.n_outputs
-    for i, K in enumerate(ctrls):
-        if not isinstance(K, Controller):
-            raise InvalidDataError(f"controllers[{i}]", f"must be a bench.Controller, got {type(K).__name__}")
-        if K.n_inputs != m or K.n_outputs != p:
-            raise InvalidDataError(f"controllers[{i}]", f"maps {K.n_outputs} outputs to {K.n_inputs} inputs; "
-                                                        f"the plant has {p} outputs and {m} inputs")
-        if not math.isclose(K.dt, plant.dt, rel_tol=1e-9):
-            raise InvalidDataError(f"controllers[{i}].dt", f"is {K.dt}, the plant samples at {plant.dt}")
+    check_controllers(plant, ctrls)
+    n, m = plant.n_states, plant.n_inputs
     if input_gain is not None and b is not None:
         raise InvalidDataError("input_gain", "give either a fixed input_gain or perturbation levels b, not both")
     rng = np.random.default_rng(seed)
@@ -238,6 +229,21 @@ def rollout_costs(plant: LinearPlant, controllers: Sequence[Controller], *, epis
         return out[..., 0]
     out[~np.all(np.isfinite(out), axis=-1)] = np.inf  # an episode that overflowed is inf throughout
     return out
+
+
+def check_controllers(plant: LinearPlant, ctrls: Sequence[Controller]) -> None:
+    """`InvalidDataError` naming ``controllers[i]`` unless each is a `Controller` fitting ``plant`` (sizes, dt)."""
+    if not ctrls:
+        raise InvalidDataError("controllers", "needs at least one controller")
+    m, p = plant.n_inputs, plant.n_outputs
+    for i, K in enumerate(ctrls):
+        if not isinstance(K, Controller):
+            raise InvalidDataError(f"controllers[{i}]", f"must be a bench.Controller, got {type(K).__name__}")
+        if K.n_inputs != m or K.n_outputs != p:
+            raise InvalidDataError(f"controllers[{i}]", f"maps {K.n_outputs} outputs to {K.n_inputs} inputs; "
+                                                        f"the plant has {p} outputs and {m} inputs")
+        if not math.isclose(K.dt, plant.dt, rel_tol=1e-9):
+            raise InvalidDataError(f"controllers[{i}].dt", f"is {K.dt}, the plant samples at {plant.dt}")
 
 
 def stack_controllers(ctrls: Sequence[Controller]) -> tuple[np.ndarray, ...]:
