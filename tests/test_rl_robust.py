@@ -68,17 +68,17 @@ def test_exact_sensitivity_is_the_closed_loop_realisation_and_its_gradient_the_f
         np.testing.assert_allclose(res.gradient[0, ..., k], fd, atol=1e-6 * scale)
 
 
-def test_exact_sensitivity_of_a_mimo_loop_with_feedthrough_in_the_controller_form():
+def test_exact_sensitivity_of_a_mimo_loop():
     problem = problems.get("distillation")
     par = make("full", 2, problem.n_inputs, problem.n_outputs)
     env = make_environment(problem)
-    theta = 0.01 * np.random.default_rng(1).standard_normal((1, par.n_theta))
+    # the column is open-loop stable, so a tiny random policy (u ~ 0) keeps the loop stable
+    assert max(abs(np.linalg.eigvals(problem.A))) < 1.0
+    theta = 1e-4 * np.random.default_rng(1).standard_normal((1, par.n_theta))
     res = env.input_sensitivity(par, theta, np.array([0.01, 0.3, 2.0]))
     ref = _realised(problem, par.controller(theta[0], problem.Ts), np.array([0.01, 0.3, 2.0]))
-    if res.stable[0]:
-        np.testing.assert_allclose(res.response[0], ref, rtol=1e-9)
-    else:
-        assert np.all(np.isnan(res.response[0])) and np.all(np.isnan(res.gradient[0]))
+    assert res.stable[0] and res.gradient.shape == (1, 3, 2, 2, par.n_theta)
+    np.testing.assert_allclose(res.response[0], ref, rtol=1e-9)
 
 
 def test_an_unstable_policy_has_no_response_and_its_neighbours_are_unaffected():

@@ -37,6 +37,7 @@ import numpy as np
 
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError
+from bench.kernel.lti import freqresp
 from bench.kernel.margins import sensitivity_disk_margin
 from bench.kernel.scoring import closed_loop
 from bench.toolkit.policies import Parametrisation
@@ -118,15 +119,6 @@ def check_frequencies(frequencies: Any, field: str = "frequencies") -> np.ndarra
     return w
 
 
-def plant_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """``P(e^{j w}) = C (zI - A)^-1 B + D`` on the frequencies ``w``, shape (F, p, m)."""
-    z = np.exp(1j * w)
-    n = A.shape[0]
-    X = np.linalg.solve(z[:, None, None] * np.eye(n)[None] - A[None], np.broadcast_to(B.astype(complex),
-                                                                                       (z.size,) + B.shape))
-    return C[None] @ X + D[None]
-
-
 def exact_sensitivity(problem: Any, par: Parametrisation, theta: np.ndarray, frequencies: Any,
                       gradient: bool = True) -> SensitivityResult:
     """``S_i`` and ``d S_i / d theta`` of the policies ``theta`` (N, n_theta) of form ``par`` on ``problem``.
@@ -145,8 +137,8 @@ def exact_sensitivity(problem: Any, par: Parametrisation, theta: np.ndarray, fre
                        for th in theta], dtype=bool)
     AK, BK, CK = par.matrices_batch(theta)
     k = AK.shape[1]
-    P = plant_response(problem.A, problem.B, problem.C, problem.D, w)            # (F, p, m)
     z = np.exp(1j * w)
+    P = freqresp(problem.A, problem.B, problem.C, problem.D, z)                 # (F, p, m)
     R = np.linalg.inv(z[None, :, None, None] * np.eye(k) - AK[:, None])          # (N, F, k, k)
     RB = R @ BK[:, None].astype(complex)                                         # (N, F, k, p)
     CR = CK[:, None].astype(complex) @ R                                         # (N, F, m, k)
