@@ -98,6 +98,30 @@ class Controller:
         """True when ``DK == 0`` (the seed's delayed form)."""
         return not np.any(self.DK)
 
+    def reading_measurement_with_feedthrough(self, D: Any) -> "Controller":
+        """The same control law for a plant with feedthrough ``y = C x + D u + v``.
+
+        ``self`` reads the shifted measurement ``y - D u`` (which it can form, since it knows ``u``).
+        With ``F = (I + DK D)^-1`` the returned controller, reading ``y``, is
+        ``AK - BK D F CK``, ``BK (I - D F DK)``, ``F CK``, ``F DK`` (the loop shift of Safonov, Limebeer
+        & Chiang, 'Simplifying the H-infinity theory via loop-shifting', IJC 50(6), 1989). A delayed
+        controller stays delayed (``F = I``, only ``AK`` changes).
+
+        Raises
+        ------
+        InvalidControllerError
+            If ``D`` has the wrong shape or ``I + DK D`` is singular (the shifted loop is ill-posed).
+        """
+        D = as_matrix(D, "D", rows=self.n_outputs, cols=self.n_inputs, error=InvalidControllerError)
+        if not np.any(D):
+            return self
+        IDD = np.eye(self.n_inputs) + self.DK @ D
+        if np.linalg.cond(IDD) > 1e12:
+            raise InvalidControllerError("DK", "I + DK D is singular: the controller cannot absorb the feedthrough")
+        F = np.linalg.inv(IDD)
+        CK, DK = F @ self.CK, F @ self.DK
+        return Controller(AK=self.AK - self.BK @ D @ CK, BK=self.BK - self.BK @ D @ DK, CK=CK, DK=DK, dt=self.dt)
+
     def to_statespace(self) -> "control.StateSpace":  # noqa: F821
         """The controller as a discrete `control.StateSpace` from ``y`` to ``u`` (``dt`` kept)."""
         import control
