@@ -81,8 +81,6 @@ class Ltr(ModelBasedMethod):
     def synthesize(self, problem: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
         params = self.validate(params)  # kinds and ranges of the declarations above
         form = params["form"]
-        if np.any(problem.D):
-            raise MethodError("LTR supports strictly proper plants (D = 0) only")
         K, M, J, _ = ltr_gains(problem, float(params["q"]))
         A, B, C = problem.A, problem.B, problem.C
         if form == "delayed":
@@ -94,6 +92,8 @@ class Ltr(ModelBasedMethod):
             I_MC = np.eye(A.shape[0]) - M @ C
             ABK = A - B @ K
             ctrl = Controller(AK=ABK @ I_MC - J @ C, BK=ABK @ M + J, CK=-K @ I_MC, DK=-K @ M, dt=problem.Ts)
+        # Designed for the shifted measurement y - D u (bench.kernel.lqg_solution); read y itself.
+        ctrl = ctrl.reading_measurement_with_feedthrough(problem.D)
         return Synthesis(controller=ctrl, iterations=1, converged=None, solver_status="closed-form",
                          info={"form": form})
 

@@ -68,6 +68,30 @@ def test_theta_lqg_in_companion_form_is_nearly_optimal(doyle):
     assert s.stable and 1.0 <= s.cost_ratio < 1.001
 
 
+def test_the_seeds_printed_rl_parameters_scored(doyle):
+    ref = doyle.reference
+    theta = np.array(ref["theta_rl"])
+    s = bench.score(doyle, companion(theta, doyle.Ts))
+    pinned = ref["theta_rl_scored"]  # what the scorer computes from the printed digits
+    assert s.stable
+    assert s.cost == pytest.approx(pinned["J"], rel=1e-6) and s.cost_ratio == pytest.approx(pinned["J_ratio"], rel=1e-6)
+    assert s.m_d == pytest.approx(pinned["m_d"], rel=1e-6)
+    assert [s.gain_margin_low, s.gain_margin_high] == pytest.approx(pinned["gain_margins"], rel=1e-6)
+    assert s.phase_margin_deg == pytest.approx(pinned["phase_margin_deg"], rel=1e-4)
+    # The printed digits' rounding (half a unit in the last place: 5e-5 on theta_1..3, 5e-3 on
+    # theta_4): on the 3^4 grid of that box J stays within [1.525e5, 1.713e5] and the phase
+    # margin within [0.469, 0.707] deg, so the printed J_rl = 1.488e5 and 0.331 deg do not follow
+    # from the printed parameters, while the printed m_d = 1.009 and upper gain margin 1.0109 could.
+    half = np.array([5e-5, 5e-5, 5e-5, 5e-3])
+    grid = [bench.score(doyle, companion(theta + half * np.array(c), doyle.Ts))
+            for c in np.array(np.meshgrid(*[[-1, 0, 1]] * 4)).reshape(4, -1).T]
+    costs = [g.cost for g in grid]
+    assert 1.52e5 < min(costs) and max(costs) < 1.72e5 and ref["J_rl"] < min(costs)
+    assert ref["rl_phase_margin_deg"] < min(g.phase_margin_deg for g in grid)
+    assert min(g.m_d for g in grid) < ref["rl_m_d"] < max(g.m_d for g in grid)
+    assert min(g.gain_margin_high for g in grid) < ref["rl_gain_margins"][1] < max(g.gain_margin_high for g in grid)
+
+
 # ------------------------------------------------------------------- independent tools
 @pytest.mark.parametrize("name", ["doyle", "flexible"])
 def test_lqg_gains_agree_with_scipy_dare(name):

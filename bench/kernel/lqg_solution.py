@@ -3,9 +3,14 @@
 ``K = (B' Pc B + R)^-1 (B' Pc A + N')`` from DARE(A, B, Q, R, N) and
 ``L = (A Pe C' + Bw S)(C Pe C' + V)^-1`` from DARE(A', C', Bw W Bw', V, Bw S) (the one-step
 predictor for noises correlated by ``S = E[w v']``); the controller is
-``xh+ = A xh + B u + L (y - C xh)``, ``u = -K xh``. Computed with python-control's ``dare``
+``xh+ = A xh + B u + L (y - C xh - D u)``, ``u = -K xh``. Computed with python-control's ``dare``
 (`bench.kernel.riccati`; its ``dlqe`` has no cross covariance). The result is cached per problem because every
 score's ``cost_ratio`` needs the optimal cost.
+
+A feedthrough ``y = C x + D u + v`` changes neither gain nor cost: the controller knows ``u``, so it
+reads ``y - D u = C x + v``, the measurement of the strictly proper plant, and the closed loop is
+the same. The controller that reads ``y`` itself is the strictly proper design shifted by
+`Controller.reading_measurement_with_feedthrough` (``AK = A - B K - L C + L D K``).
 """
 
 from __future__ import annotations
@@ -50,8 +55,6 @@ _CACHE: dict[bytes, LqgSolution] = {}
 
 
 def _solve(problem: "Problem") -> LqgSolution:  # noqa: F821
-    if np.any(problem.D):
-        raise NotImplementedError("D: the LQG method supports strictly proper plants (D = 0) only")
     # python-control's dare with method="scipy" (bench.kernel.riccati): the same Riccati solver whether
     # or not the optional slycot is installed, so results (and borderline SDP cells built on them) do
     # not depend on it.
@@ -60,7 +63,7 @@ def _solve(problem: "Problem") -> LqgSolution:  # noqa: F821
     Wx = Bw @ problem.W @ Bw.T
     Pe, G = stabilising_dare(A.T, C.T, 0.5 * (Wx + Wx.T), problem.V, Bw @ problem.S)
     L = G.T
-    ctrl = Controller(AK=A - B @ K - L @ C, BK=L, CK=-K, dt=problem.Ts)
+    ctrl = Controller(AK=A - B @ K - L @ C, BK=L, CK=-K, dt=problem.Ts).reading_measurement_with_feedthrough(problem.D)
     innov = C @ Pe @ C.T + problem.V
     cost = float(np.trace(problem.Q @ Pe) + np.trace(Pc @ L @ innov @ L.T))
     return LqgSolution(K=K, L=L, Pc=np.asarray(Pc), Pe=np.asarray(Pe), controller=ctrl, cost=cost)

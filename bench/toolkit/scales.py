@@ -75,7 +75,7 @@ def lqg_scales(problem: "Problem") -> LqgScales:  # noqa: F821
     Parameters
     ----------
     problem : problems.Problem
-        Any validated problem (strictly proper: the LQG solution needs ``D = 0``).
+        Any validated problem.
 
     Returns
     -------

@@ -47,6 +47,10 @@ ENTRY = Problem(
         "rl_gain_margins": [0.9633, 1.0109],
         "rl_phase_margin_deg": 0.331,
         "rl_m_d": 1.009,
+        # theta_rl as printed, scored by bench.score (not published): the printed J_rl and phase
+        # margin do not follow from the printed digits (docs/problems.md, tests/test_scoring.py).
+        "theta_rl_scored": {"J": 161652.3, "J_ratio": 1.177226, "m_d": 1.010428,
+                            "gain_margins": [0.963170, 1.013820], "phase_margin_deg": 0.6030},
     },
     notes="Data as printed in the seed; no choices made here.",
     # The seed's policy form and search box H (Section III), shared by every policy search, and the
