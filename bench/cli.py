@@ -1,4 +1,4 @@
-"""The command line: ``python -m bench {run,list,show,report,export,score} [--db PATH] ...``.
+"""The command line: ``python -m bench {run,list,show,report,export,score,rescore} [--db PATH] ...``.
 
 Examples
 --------
@@ -11,6 +11,7 @@ Examples
     python -m bench show --problems doyle
     python -m bench report                                # lqgbench-report/results.md + figures/
     python -m bench export --format jsonl --out results.jsonl
+    python -m bench rescore                               # stored controllers, current scorer
     python -m bench score --problem doyle --name my-agent controller.json     # your own controller
     python -m bench score --problem doyle --name my-agent --policy agent.py:policy
 
@@ -34,8 +35,10 @@ import problems
 from bench.harness import runner, submit, suites
 from bench.harness.executors import EXECUTORS, make_executor
 from bench.harness.progress import Progress
+from bench.harness.rescore import rescore
 from bench.harness.store import DEFAULT_PATH, Store
 from bench.kernel.errors import InvalidDataError, LqgBenchError
+from bench.kernel.scoring import SCORER_VERSION
 from bench.report.document import write_report
 from bench.report.export import export
 from bench.report.tables import show
@@ -175,6 +178,18 @@ def cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return 0
 
 
+def cmd_rescore(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    _require_db(args)
+    with _store(args) as store:
+        result = rescore(store, problems=runner.parse_names(args.problems), methods=runner.parse_names(args.methods))
+    changed = ", ".join(f"{name} {n}" for name, n in result.changed.most_common()) or "none"
+    print(f"rescored {result.rescored} rows with scorer version {SCORER_VERSION} in {args.db}: "
+          f"{result.rows_changed} changed (per column: {changed})", file=sys.stderr)
+    for reason, n in sorted(result.skipped.items()):
+        print(f"  left as stored: {n} rows, {reason}", file=sys.stderr)
+    return 0
+
+
 def cmd_export(args: argparse.Namespace, argv: Sequence[str]) -> int:
     _require_db(args)
     with _store(args) as store:
@@ -301,6 +316,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default=DEFAULT_REPORT, help=f"report file (default {DEFAULT_REPORT})")
     rep.add_argument("--figures", default=None, help="figures folder (default: figures/ next to --out)")
     rep.set_defaults(func=cmd_report)
+
+    rsc = sub.add_parser("rescore", parents=[common, filters], help="score stored controllers again (current scorer)",
+                         description="Recompute every score of the stored controllers with the current scorer "
+                                     "(new score columns filled, scorer_version recorded); the methods are not run.")
+    rsc.set_defaults(func=cmd_rescore)
 
     exp = sub.add_parser("export", parents=[common, filters], help="write rows as csv or jsonl")
     exp.add_argument("--format", choices=("csv", "jsonl"), default="jsonl", help="default jsonl")

@@ -34,7 +34,7 @@ from bench.harness.provenance import collect
 from bench.harness.store import canonical_json, to_jsonable
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError, UnknownNameError
-from bench.kernel.scoring import lqg_reference, score
+from bench.kernel.scoring import SCORER_VERSION, lqg_reference, score
 from bench.toolkit.environment import env_spec, make_environment
 from bench.toolkit.method import Series, Synthesis, method_id, support_reason
 from bench.toolkit.targets import absolute_target
@@ -472,23 +472,30 @@ def run_cell(cell: Cell, isolate: bool = True) -> dict[str, Any]:
     row.update(controller=synthesis.controller.to_dict(), iterations=synthesis.iterations,
                evaluations=synthesis.evaluations, converged=synthesis.converged,
                solver_status=str(synthesis.solver_status or "not reported"), info=to_jsonable(synthesis.info))
-    t1 = time.perf_counter()
-    try:
-        scores = score(problem, synthesis.controller)
-    except Exception as exc:  # noqa: BLE001
-        row.update(status="failed", error=f"scoring failed: {format_error(exc)}",
-                   score_time=time.perf_counter() - t1, **collect())
-        return row
-    row["score_time"] = time.perf_counter() - t1
-    row.update(to_jsonable(scores.to_dict()), estimated=False)
-    if scores.stable:
-        row.update(status="ok", error=None)
-    else:
-        rho = scores.spectral_radius
-        row.update(status="failed", error=f"closed loop unstable: spectral radius {rho:.6g} >= 1"
-                   if math.isfinite(rho) else "closed loop unstable: spectral radius not finite")
+    row.update(score_columns(problem, synthesis.controller))
     row.update(collect())
     return row
+
+
+def score_columns(problem: Any, controller: Controller) -> dict[str, Any]:
+    """The columns the scorer fills in a row: every `Scores` field, ``estimated``, ``scorer_version``,
+    ``score_time``, and the ``status`` and ``error`` they imply (``ok``; ``failed`` for an unstable loop
+    or a scorer error). Shared by `run_cell` and `bench.harness.rescore`."""
+    t1 = time.perf_counter()
+    try:
+        scores = score(problem, controller)
+    except Exception as exc:  # noqa: BLE001
+        return {"status": "failed", "error": f"scoring failed: {format_error(exc)}",
+                "score_time": time.perf_counter() - t1, "scorer_version": SCORER_VERSION}
+    out: dict[str, Any] = {"score_time": time.perf_counter() - t1, **to_jsonable(scores.to_dict()),
+                           "estimated": False, "scorer_version": SCORER_VERSION}
+    if scores.stable:
+        out.update(status="ok", error=None)
+    else:
+        rho = scores.spectral_radius
+        out.update(status="failed", error=f"closed loop unstable: spectral radius {rho:.6g} >= 1"
+                   if math.isfinite(rho) else "closed loop unstable: spectral radius not finite")
+    return out
 
 
 # --------------------------------------------------------------------------- a run

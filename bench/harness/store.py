@@ -34,7 +34,8 @@ Row format
   row's use of its environment, counted by the harness: `bench.toolkit.environment.Usage`; None for
   model-based rows), ``converged``,
   ``solver_status`` (what the solver or search reported, or why it did not run), ``info`` (dict),
-  and ``score_time`` (s);
+  ``score_time`` (s) and ``scorer_version`` (`bench.kernel.scoring.SCORER_VERSION` of the scorer that
+  computed the scores; None for rows scored before versions were recorded or never scored);
 - ``origin``: ``"built-in"``, ``"plugin"`` (a method installed through an entry point), ``"external"`` (a
   controller scored with ``bench score``), ``"unknown"``; None for rows written before the column existed;
 - provenance: the keys of `bench.harness.provenance.FIELDS` and ``command`` (the CLI line that ran it).
@@ -80,6 +81,7 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("controller", "json"), ("synthesis_time", "real"), ("iterations", "int"), ("evaluations", "int"),
     ("oracle_evaluations", "int"), ("oracle_rollouts", "int"), ("oracle_steps", "int"), ("oracle_calls", "int"),
     ("converged", "bool"), ("solver_status", "text"), ("info", "json"), ("score_time", "real"),
+    ("scorer_version", "int"),
     *((name, "text") for name in PROVENANCE_FIELDS), ("command", "text"),
 )
 _KIND = dict(COLUMNS)

@@ -64,11 +64,10 @@ import scipy.io
 import methods as method_registry
 import problems as problem_registry
 from bench.harness.provenance import collect
-from bench.harness.runner import cell_id, reference_columns
+from bench.harness.runner import cell_id, reference_columns, score_columns
 from bench.harness.store import DEFAULT_PATH, Store, to_jsonable
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError, LqgBenchError
-from bench.kernel.scoring import score
 from bench.toolkit.estimated_margins import (
     SpacePolicy,
     as_batch_policy,
@@ -408,20 +407,19 @@ def controller_row(problem: "Problem", controller: Controller, *, name: str, par
                    seed: int, source: str, split: tuple[str, ...] = ()) -> dict[str, Any]:
     """The row of a checked controller, scored exactly by `bench.score` (not written)."""
     row = _identity(problem, name, params, seed, split)
-    t0 = time.perf_counter()
-    scores = score(problem, controller)
-    row.update(to_jsonable(scores.to_dict()))
-    row.update(controller=controller.to_dict(), estimated=False, score_time=time.perf_counter() - t0,
+    row.update(external_score_columns(problem, controller), controller=controller.to_dict(),
                solver_status=f"external: scored from {source}", info={"source": source})
-    if scores.stable:
-        row.update(status="ok", error=None)
-    else:
-        rho = scores.spectral_radius
-        row.update(_NO_MARGINS)
-        row.update(status="failed", error=f"closed loop unstable: spectral radius {rho:.6g} >= 1"
-                   if math.isfinite(rho) else "closed loop unstable: spectral radius not finite")
     row.update(collect())
     return row
+
+
+def external_score_columns(problem: "Problem", controller: Controller) -> dict[str, Any]:  # noqa: F821
+    """`bench.harness.runner.score_columns` for a user's controller: an unstable loop's margins are
+    ``nan`` (not measured), never the scorer's ``m_d = 1``."""
+    out = score_columns(problem, controller)
+    if out.get("stable") is False:
+        out.update(_NO_MARGINS)
+    return out
 
 
 def policy_row(problem: "Problem", policy: Any, *, name: str, params: dict[str, Any], seed: int,  # noqa: F821

@@ -30,6 +30,10 @@ from bench.kernel.margins import (
 )
 from bench.kernel.simulate import simulate_cost
 
+#: Version of the scores `score` computes, stored with every row (``scorer_version``). Raised whenever
+#: a stored score would come out differently; ``python -m bench rescore`` brings stored rows up to it.
+SCORER_VERSION = 1
+
 
 @dataclass(frozen=True)
 class Scores:

@@ -1,0 +1,122 @@
+"""Rescoring stored controllers with the current scorer: new scores without rerunning any method.
+
+Every row that holds a controller scored exactly (``estimated`` not True) is scored again by
+`bench.score` on the problem as registered now; its score columns, ``status``/``error`` (which the
+scores decide), the problem's reference columns, ``score_time`` and ``scorer_version`` are replaced,
+and everything the method produced (controller, synthesis facts, ``info``, provenance, ``command``) is
+kept. Rows are written back in transactions of `CHUNK` rows, so an interrupted rescore leaves every
+row either as it was or fully rescored.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping
+
+import problems as problem_registry
+from bench.harness.runner import format_error, reference_columns, score_columns
+from bench.harness.store import Store, to_jsonable
+from bench.harness.submit import external_score_columns
+from bench.kernel.controller import Controller
+from bench.kernel.scoring import Scores
+
+#: Rows written back per transaction.
+CHUNK = 100
+#: The stored columns a rescore may change (besides ``score_time`` and ``scorer_version``).
+SCORE_FIELDS: tuple[str, ...] = tuple(f for f in Scores.__dataclass_fields__ if f != "extra") + (
+    "extra", "status", "error", "lqg_cost", "lqg_m_d", "problem_order")
+
+
+@dataclass
+class RescoreResult:
+    """What `rescore` did.
+
+    Attributes
+    ----------
+    rescored : int
+        Rows scored again and written back.
+    changed : Counter
+        For each column of `SCORE_FIELDS`, the number of rescored rows whose value changed.
+    rows_changed : int
+        Rescored rows with at least one changed column.
+    skipped : Counter
+        Rows left as they were, by reason (no controller, scored by simulation, problem not loadable).
+    """
+
+    rescored: int = 0
+    changed: Counter = field(default_factory=Counter)
+    rows_changed: int = 0
+    skipped: Counter = field(default_factory=Counter)
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def rescored_row(row: Mapping[str, Any], problem: Any) -> dict[str, Any]:
+    """``row`` with its scores recomputed on ``problem`` (the row's controller; nothing else changes)."""
+    controller = Controller.from_dict(row["controller"])
+    columns = external_score_columns if row.get("access") == "external" else score_columns
+    out = dict(row)
+    out.update(columns(problem, controller))
+    out.update(reference_columns(problem))
+    return to_jsonable(out)
+
+
+def rescore(store: Store, *, problems: Iterable[str] | None = None, methods: Iterable[str] | None = None,
+            on_row: Callable[[dict[str, Any]], None] | None = None) -> RescoreResult:
+    """Rescore the stored rows matching the filters with the current scorer.
+
+    Parameters
+    ----------
+    store : Store
+        The results file (written in place).
+    problems, methods : iterable of str, optional
+        Only these problems / methods (as in ``show``).
+    on_row : callable, optional
+        Called with each rescored row (progress).
+
+    Returns
+    -------
+    RescoreResult
+    """
+    result = RescoreResult()
+    loaded: dict[str, Any] = {}
+    pending: list[dict[str, Any]] = []
+    for row in store.rows(problem=problems, method=methods):
+        if not row.get("controller"):
+            result.skipped["no controller stored"] += 1
+            continue
+        if row.get("estimated"):
+            result.skipped["scored by simulation (a policy), not by the exact scorer"] += 1
+            continue
+        name = row["problem"]
+        if name not in loaded:
+            try:
+                loaded[name] = problem_registry.get(name)
+            except Exception as exc:  # noqa: BLE001 - e.g. a plugin problem no longer installed
+                loaded[name] = exc
+        problem = loaded[name]
+        if isinstance(problem, Exception):
+            result.skipped[f"problem {name!r} does not load ({format_error(problem, frames=0)})"] += 1
+            continue
+        new = rescored_row(row, problem)
+        diff = [k for k in SCORE_FIELDS if not _same(row.get(k), new.get(k))]
+        result.changed.update(diff)
+        result.rows_changed += bool(diff)
+        result.rescored += 1
+        pending.append(new)
+        if on_row is not None:
+            on_row(new)
+        if len(pending) >= CHUNK:
+            store.write_many(pending)
+            pending.clear()
+    if pending:
+        store.write_many(pending)
+    return result

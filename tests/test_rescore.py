@@ -1,0 +1,125 @@
+"""``python -m bench rescore``: stored controllers scored again by the current scorer, methods not rerun."""
+
+from __future__ import annotations
+
+import math
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import problems
+from bench import Controller, score
+from bench.cli import main
+from bench.harness import rescore as rescore_module
+from bench.harness.rescore import SCORE_FIELDS, rescore
+from bench.harness.store import TABLE, Store
+from bench.harness.submit import controller_row
+from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.scoring import SCORER_VERSION, Scores
+
+
+@pytest.fixture
+def db(tmp_path: Path) -> Path:
+    """lqg on doyle and boeing747-lateral, ltr on doyle, and a user's unstable controller."""
+    path = tmp_path / "r.sqlite"
+    assert main(["run", "--db", str(path), "--problems", "doyle,boeing747-lateral", "--methods", "lqg,ltr",
+                 "--param", "q=0,10", "--jobs", "1", "--quiet"]) == 0
+    p = problems.get("doyle")
+    unstable = Controller(AK=[[0.0]], BK=[[1.0]], CK=[[50.0]], dt=p.Ts)
+    with Store(path) as store:
+        store.write(controller_row(p, unstable, name="mine", params={}, seed=0, source="test"))
+    return path
+
+
+def _strip(row: dict) -> dict:
+    return {k: v for k, v in row.items() if k not in ("score_time", "scorer_version")}
+
+
+def _forget(path: Path, *columns: str) -> None:
+    """Make every row look as if written before ``columns`` existed (NULL) and before versions were recorded."""
+    con = sqlite3.connect(path)
+    with con:
+        con.execute(f"UPDATE {TABLE} SET {', '.join(f'{c} = NULL' for c in (*columns, 'scorer_version'))}")
+    con.close()
+
+
+def test_rows_from_before_a_score_gain_it_and_keep_every_other_column(db, capsys):
+    with Store(db) as store:
+        before = {r["cell_id"]: r for r in store.rows()}
+    _forget(db, "disk_margin_freq", "phase_margin_freq")
+    with Store(db) as store:
+        assert all(math.isnan(r["disk_margin_freq"]) and r["scorer_version"] is None for r in store.rows())
+    assert main(["rescore", "--db", str(db)]) == 0
+    err = capsys.readouterr().err
+    assert f"rescored {len(before)} rows with scorer version {SCORER_VERSION}" in err
+    with Store(db) as store:
+        after = {r["cell_id"]: r for r in store.rows()}
+    assert set(after) == set(before)
+    for cid, row in after.items():
+        assert row["scorer_version"] == SCORER_VERSION
+        old, new = _strip(before[cid]), _strip(row)
+        assert set(old) == set(new)
+        # Scores are deterministic: every column (the forgotten ones included) as first stored.
+        for key in old:
+            a, b = old[key], new[key]
+            same = a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b))
+            assert same, (row["method_id"], key, a, b)
+
+
+def test_a_changed_scorer_changes_only_scores(db, monkeypatch):
+    real = rescore_module.score_columns
+
+    def shifted(problem, controller):  # a "new scorer" that reports 10% more cost
+        out = real(problem, controller)
+        out["cost"] = out["cost"] * 1.1
+        return out
+
+    monkeypatch.setattr(rescore_module, "score_columns", shifted)
+    with Store(db) as store:
+        before = {r["cell_id"]: r for r in store.rows()}
+        result = rescore(store, methods=["lqg"])
+        after = {r["cell_id"]: r for r in store.rows()}
+    lqg = [c for c, r in before.items() if r["method"] == "lqg"]
+    assert result.rescored == len(lqg) == 2 and result.rows_changed == 2 and result.changed == {"cost": 2}
+    for cid in lqg:
+        assert after[cid]["cost"] == pytest.approx(before[cid]["cost"] * 1.1, rel=1e-14)
+        for key in ("controller", "synthesis_time", "info", "solver_status", "command", "cost_ratio"):
+            assert after[cid][key] == before[cid][key]
+    for cid in set(before) - set(lqg):
+        assert after[cid] == before[cid]  # outside the filter: untouched
+
+
+def test_an_unstable_users_row_stays_without_margins(db):
+    with Store(db) as store:
+        rescore(store, methods=["mine"])
+        (row,) = store.rows(method="mine")
+    assert row["status"] == "failed" and row["stable"] is False and math.isnan(row["m_d"])
+    assert "unstable" in row["error"]
+
+
+def test_rescored_values_are_the_scorers(db):
+    _forget(db, "cost", "alpha")
+    with Store(db) as store:
+        rescore(store, problems=["boeing747-lateral"])
+        (row,) = [r for r in store.rows(problem="boeing747-lateral") if r["method"] == "lqg"]
+    p = problems.get("boeing747-lateral")
+    s = score(p, lqg_solution(p).controller)
+    assert row["cost"] == s.cost and row["alpha"] == s.alpha
+    assert np.isfinite(row["lqg_cost"]) and row["problem_order"] == p.n_states
+
+
+def test_rows_that_cannot_be_rescored_are_left_and_counted(db, monkeypatch):
+    real_get = problems.get
+    monkeypatch.setattr(rescore_module.problem_registry, "get",
+                        lambda name: (_ for _ in ()).throw(KeyError("gone")) if name == "doyle" else real_get(name))
+    with Store(db) as store:
+        before = store.rows(problem="doyle")
+        result = rescore(store)
+        assert store.rows(problem="doyle") == before
+    assert sum(n for reason, n in result.skipped.items() if "'doyle' does not load" in reason) == len(before)
+
+
+def test_score_fields_cover_every_scores_field():
+    assert set(Scores.__dataclass_fields__) <= set(SCORE_FIELDS)
