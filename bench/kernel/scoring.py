@@ -97,13 +97,28 @@ class Scores:
 
 def closed_loop(problem: "Problem", controller: Controller) -> ClosedLoop:  # noqa: F821
     """Interconnect ``problem``'s plant with ``controller`` (sizes and sample time checked)."""
+    return perturbed_loop(problem, controller, None)
+
+
+def perturbed_loop(problem: "Problem", controller: Controller,  # noqa: F821
+                   input_gain: np.ndarray | None) -> ClosedLoop:
+    """`closed_loop` with the plant input multiplied by ``input_gain`` (``B`` and ``D`` by column;
+    ``None``: nominal)."""
     if not math.isclose(controller.dt, problem.Ts, rel_tol=1e-9):
         raise InvalidControllerError("controller.dt", f"is {controller.dt}, the problem samples at Ts = {problem.Ts}")
-    return interconnect(problem.A, problem.B, problem.Bw, problem.C, problem.D, controller)
+    B, D = problem.B, problem.D
+    if input_gain is not None:
+        g = np.asarray(input_gain, dtype=float).reshape(1, -1)
+        B, D = B * g, D * g
+    return interconnect(problem.A, B, problem.Bw, problem.C, D, controller)
 
 
-def exact_cost(problem: "Problem", controller: Controller) -> float:  # noqa: F821
+def exact_cost(problem: "Problem", controller: Controller,  # noqa: F821
+               input_gain: np.ndarray | None = None) -> float:
     """Exact average LQG cost of a controller (``inf`` if the loop is unstable).
+
+    ``input_gain`` (one per input channel) multiplies the plant input, i.e. ``B`` and ``D`` by column
+    (the seed's input perturbation ``Delta``); the cost weights still see the controller's ``u``.
 
     ``J = tr(M X) + tr(Uv' R Uv V)`` where ``X = Acl X Acl' + Bw W Bw' + Bv V Bv' + Bw S Bv' +
     Bv S' Bw'`` is the stationary closed-loop covariance (seed appendix, Eq. SSCost; ``S = E[w v']``),
@@ -111,7 +126,7 @@ def exact_cost(problem: "Problem", controller: Controller) -> float:  # noqa: F8
     term is the direct sensor-noise feedthrough of a non-delayed controller (the state ``xi_k`` is
     independent of ``v_k``, so ``N`` adds no direct term).
     """
-    cl = closed_loop(problem, controller)
+    cl = perturbed_loop(problem, controller, input_gain)
     form = SchurForm(cl.Acl, problem.Ts)
     if form.spectral_radius >= 1.0:
         return math.inf

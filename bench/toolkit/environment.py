@@ -18,7 +18,7 @@ that are stored with the row. What the boundary prevents and what it cannot: doc
 from __future__ import annotations
 
 import secrets
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -302,10 +302,7 @@ def make_environment(problem: "Problem", spec: EnvSpec | None = None) -> Environ
     """
 
     def cost(controller: Controller, gain: np.ndarray | None) -> float:
-        if gain is None:
-            return exact_cost(problem, controller)
-        # Delta multiplies the plant input, so it scales B and the feedthrough D alike.
-        return exact_cost(replace(problem, B=problem.B * gain[None, :], D=problem.D * gain[None, :]), controller)
+        return exact_cost(problem, controller, input_gain=gain)  # Delta scales B and the feedthrough D alike
 
     def policy_cost(par: Any, theta: Any, gain: Any, var: Any, gradient: bool, discount: Any) -> Any:
         return cached_oracle(problem, par)(theta, gain, var, gradient=gradient, discount=discount)
