@@ -42,6 +42,7 @@ from bench.kernel.scoring import SCORER_VERSION
 from bench.report.document import write_report
 from bench.report.export import export
 from bench.report.tables import show
+from bench.toolkit.perturbation import PerturbationLevel
 from bench.toolkit.scales import LIMIT, SPACE_MODES
 
 DEFAULT_TIMEOUT_S = 1800.0
@@ -181,7 +182,8 @@ def cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
 def cmd_rescore(args: argparse.Namespace, argv: Sequence[str]) -> int:
     _require_db(args)
     with _store(args) as store:
-        result = rescore(store, problems=runner.parse_names(args.problems), methods=runner.parse_names(args.methods))
+        result = rescore(store, problems=runner.parse_names(args.problems), methods=runner.parse_names(args.methods),
+                         support_level=args.support_level)
     changed = ", ".join(f"{name} {n}" for name, n in result.changed.most_common()) or "none"
     print(f"rescored {result.rescored} rows with scorer version {SCORER_VERSION} in {args.db}: "
           f"{result.rows_changed} changed (per column: {changed})", file=sys.stderr)
@@ -226,6 +228,8 @@ def cmd_score(args: argparse.Namespace, argv: Sequence[str]) -> int:
     params = _score_params(args.param)
     split = runner.parse_names(args.split_by) or ()
     command = recorded_command(argv)
+    if args.policy and args.support_level is not None:
+        raise InvalidDataError("--support-level", "applies to controller files (scored exactly), not to --policy")
     if args.policy:
         simulation = {"episodes": args.episodes, "steps": args.steps, "burn_in": args.burn_in,
                       "max_gain": args.max_gain, "max_delay": args.max_delay}
@@ -234,7 +238,7 @@ def cmd_score(args: argparse.Namespace, argv: Sequence[str]) -> int:
                               split_by=split, command=command)]
     else:
         rows = submit.score_files(args.problem, args.files, name=args.name, db=args.db, params=params,
-                                  seed=args.seed, split_by=split, command=command)
+                                  seed=args.seed, split_by=split, command=command, support_level=args.support_level)
     counts = ", ".join(f"{n} {st}" for st, n in sorted(Counter(r["status"] for r in rows).items()))
     print(f"stored {len(rows)} rows for {args.name!r} on {rows[0]['problem']!r} ({counts}) in {args.db}",
           file=sys.stderr)
@@ -274,6 +278,14 @@ def _seconds(text: str) -> float:
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0 (0 = no timeout), got {value}")
     return value
+
+
+def _level(text: str) -> float | tuple[float, ...]:
+    """An argparse type: a perturbation level ``b`` or one per channel (``0.1;0.3``)."""
+    try:
+        return PerturbationLevel.parse(text, "--support-level")
+    except InvalidDataError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -320,6 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
     rsc = sub.add_parser("rescore", parents=[common, filters], help="score stored controllers again (current scorer)",
                          description="Recompute every score of the stored controllers with the current scorer "
                                      "(new score columns filled, scorer_version recorded); the methods are not run.")
+    rsc.add_argument("--support-level", type=_level, default=None, metavar="B|B1;B2",
+                     help="also score every selected row over the input gains 1 + U[-b, b] (default: the level "
+                          "each row trained against, if any)")
     rsc.set_defaults(func=cmd_rescore)
 
     exp = sub.add_parser("export", parents=[common, filters], help="write rows as csv or jsonl")
@@ -356,6 +371,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"cap of the gain-margin search (default {defaults['max_gain']:g})")
     sc.add_argument("--max-delay", type=_non_negative_int, default=None,
                     help=f"cap of the delay-margin search in samples (default {defaults['max_delay']})")
+    sc.add_argument("--support-level", type=_level, default=None, metavar="B|B1;B2",
+                    help="also score the controllers over the input gains 1 + U[-b, b] per channel (stability over "
+                         "the whole set, exact expected and worst cost)")
     sc.set_defaults(func=cmd_score)
     return parser
 

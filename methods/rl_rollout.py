@@ -103,6 +103,7 @@ class RlRollout(ModelFreeMethod):
     }
     grid: ClassVar[Mapping[str, Sequence[Any]]] = {"b": (0.0, 0.4)}
     stochastic: ClassVar[bool] = True
+    perturbation_parameter: ClassVar[str | None] = "b"
 
     def supports(self, spec: Any, params: Mapping[str, Any] | None = None) -> str | None:
         limit = policy_search_limit(spec.n_states)

@@ -107,6 +107,7 @@ class RlSearch(ModelFreeMethod):
     }
     grid: ClassVar[Mapping[str, Any]] = {"b": (0.0, 0.2, 0.4)}
     stochastic: ClassVar[bool] = True
+    perturbation_parameter: ClassVar[str | None] = "b"
 
     def supports(self, spec: Any) -> str | None:
         return policy_search_limit(spec.n_states)

@@ -264,3 +264,13 @@ def test_a_method_whose_grid_leaves_its_declared_range_is_rejected_when_register
 
     with pytest.raises(InvalidDataError, match=r"t-bad-grid grid value of speed: 1.5 is outside \(0, 1\]"):
         methods._validate(BadGrid)
+
+
+@pytest.mark.parametrize("name", methods.names())
+def test_a_declared_perturbation_parameter_is_a_level(name):
+    method = methods.get(name)
+    key = method.perturbation_parameter
+    if key is None:
+        return
+    declared = method.params()[key]  # KeyError: a perturbation parameter the method does not declare
+    assert declared.kind == PerturbationLevel.parameter().kind

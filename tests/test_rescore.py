@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import sqlite3
 from pathlib import Path
@@ -14,6 +15,7 @@ from bench import Controller, score
 from bench.cli import main
 from bench.harness import rescore as rescore_module
 from bench.harness.rescore import SCORE_FIELDS, rescore
+from bench.harness.runner import SUPPORT_COLUMNS
 from bench.harness.store import TABLE, Store
 from bench.harness.submit import controller_row
 from bench.kernel.lqg_solution import lqg_solution
@@ -71,8 +73,8 @@ def test_rows_from_before_a_score_gain_it_and_keep_every_other_column(db, capsys
 def test_a_changed_scorer_changes_only_scores(db, monkeypatch):
     real = rescore_module.score_columns
 
-    def shifted(problem, controller):  # a "new scorer" that reports 10% more cost
-        out = real(problem, controller)
+    def shifted(problem, controller, levels=None):  # a "new scorer" that reports 10% more cost
+        out = real(problem, controller, levels)
         out["cost"] = out["cost"] * 1.1
         return out
 
@@ -119,6 +121,47 @@ def test_rows_that_cannot_be_rescored_are_left_and_counted(db, monkeypatch):
         result = rescore(store)
         assert store.rows(problem="doyle") == before
     assert sum(n for reason, n in result.skipped.items() if "'doyle' does not load" in reason) == len(before)
+
+
+def test_rows_trained_against_perturbations_gain_support_scores(tmp_path, capsys):
+    path = tmp_path / "rl.sqlite"
+    assert main(["run", "--db", str(path), "--problems", "flexible", "--methods", "rl-search", "--param", "b=0,0.2",
+                 "--param", "n_init=200", "--param", "n_steps=20", "--seeds", "0", "--jobs", "1", "--quiet"]) == 0
+    with Store(path) as store:
+        rows = {r["params"]["b"]: r for r in store.rows()}
+    assert rows[0.0]["support_level"] is None and math.isnan(rows[0.0]["cost_expected"])
+    trained = rows[0.2]
+    assert trained["controller"] and trained["support_level"] == [0.2]
+    assert trained["stable_over_support"] is False or trained["support_certificate"] == "exact gain margins"
+    _forget(path, *SUPPORT_COLUMNS)  # as if stored before these scores existed
+    assert main(["rescore", "--db", str(path)]) == 0
+    with Store(path) as store:
+        again = {r["params"]["b"]: r for r in store.rows()}
+    for key in SUPPORT_COLUMNS:
+        assert again[0.2][key] == trained[key] or (math.isnan(trained[key]) and math.isnan(again[0.2][key]))
+    # Asked for at another level: every row, the untrained one included.
+    assert main(["rescore", "--db", str(path), "--support-level", "0.05"]) == 0
+    with Store(path) as store:
+        levels = [r["support_level"] for r in store.rows()]
+    assert levels == [[0.05], [0.05]]
+    capsys.readouterr()
+
+
+def test_support_level_of_a_users_controller(tmp_path, capsys):
+    p = problems.get("doyle")
+    K = lqg_solution(p).controller
+    f = tmp_path / "k.json"
+    f.write_text(json.dumps(K.to_dict()))
+    db = tmp_path / "u.sqlite"
+    assert main(["score", "--db", str(db), "--problem", "doyle", "--name", "mine", str(f), "--support-level", "0.1"]) == 0
+    with Store(db) as store:
+        (row,) = store.rows()
+    # LQG's gain margins on Doyle are [0.980, 1.0007]: unstable somewhere on [0.9, 1.1].
+    assert row["stable_over_support"] is False and row["cost_expected"] == math.inf
+    with pytest.raises(SystemExit) as stop:  # argparse's usage error
+        main(["score", "--db", str(db), "--problem", "doyle", "--name", "mine", str(f), "--support-level", "1.5"])
+    assert stop.value.code == 2
+    assert "--support-level" in capsys.readouterr().err
 
 
 def test_score_fields_cover_every_scores_field():

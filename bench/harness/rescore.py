@@ -15,8 +15,15 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping
 
+import methods as method_registry
 import problems as problem_registry
-from bench.harness.runner import format_error, reference_columns, score_columns
+from bench.harness.runner import (
+    SUPPORT_COLUMNS,
+    format_error,
+    reference_columns,
+    score_columns,
+    trained_levels,
+)
 from bench.harness.store import Store, to_jsonable
 from bench.harness.submit import external_score_columns
 from bench.kernel.controller import Controller
@@ -26,7 +33,7 @@ from bench.kernel.scoring import Scores
 CHUNK = 100
 #: The stored columns a rescore may change (besides ``score_time`` and ``scorer_version``).
 SCORE_FIELDS: tuple[str, ...] = tuple(f for f in Scores.__dataclass_fields__ if f != "extra") + (
-    "extra", "status", "error", "lqg_cost", "lqg_m_d", "problem_order")
+    "extra", "status", "error", "lqg_cost", "lqg_m_d", "problem_order", *SUPPORT_COLUMNS)
 
 
 @dataclass
@@ -51,25 +58,45 @@ class RescoreResult:
     skipped: Counter = field(default_factory=Counter)
 
 
+def _missing(value: Any) -> bool:
+    return value is None or (isinstance(value, float) and math.isnan(value))
+
+
 def _same(a: Any, b: Any) -> bool:
+    """Equal as stored: ``nan`` and None alike (the store keeps NaN as NULL)."""
+    if _missing(a) or _missing(b):
+        return _missing(a) and _missing(b)
     if isinstance(a, float) and isinstance(b, float):
-        return a == b or (math.isnan(a) and math.isnan(b))
+        return a == b
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     return a == b
 
 
-def rescored_row(row: Mapping[str, Any], problem: Any) -> dict[str, Any]:
-    """``row`` with its scores recomputed on ``problem`` (the row's controller; nothing else changes)."""
+def row_levels(row: Mapping[str, Any]) -> Any:
+    """The perturbation set a stored row is scored over: the level it was scored at before, else the
+    level its method trained against (`bench.harness.runner.trained_levels`), else None."""
+    if row.get("support_level"):
+        return tuple(row["support_level"])
+    if row.get("access") == "external" or row["method"] not in method_registry.names():
+        return None
+    return trained_levels(method_registry.get(row["method"]), row.get("params") or {})
+
+
+def rescored_row(row: Mapping[str, Any], problem: Any, support_level: Any = None) -> dict[str, Any]:
+    """``row`` with its scores recomputed on ``problem`` (the row's controller; nothing else changes),
+    over ``support_level`` if given, else over `row_levels`."""
     controller = Controller.from_dict(row["controller"])
     columns = external_score_columns if row.get("access") == "external" else score_columns
+    levels = row_levels(row) if support_level is None else support_level
     out = dict(row)
-    out.update(columns(problem, controller))
+    out.update(columns(problem, controller, levels))
     out.update(reference_columns(problem))
     return to_jsonable(out)
 
 
 def rescore(store: Store, *, problems: Iterable[str] | None = None, methods: Iterable[str] | None = None,
+            support_level: Any = None,
             on_row: Callable[[dict[str, Any]], None] | None = None) -> RescoreResult:
     """Rescore the stored rows matching the filters with the current scorer.
 
@@ -79,6 +106,10 @@ def rescore(store: Store, *, problems: Iterable[str] | None = None, methods: Ite
         The results file (written in place).
     problems, methods : iterable of str, optional
         Only these problems / methods (as in ``show``).
+    support_level : float or tuple of float, optional
+        Score every selected row over this input-perturbation set (`bench.kernel.support`) instead of
+        the one it trained against (`row_levels`); a level with one entry per input needs problems
+        with that many inputs.
     on_row : callable, optional
         Called with each rescored row (progress).
 
@@ -106,7 +137,7 @@ def rescore(store: Store, *, problems: Iterable[str] | None = None, methods: Ite
         if isinstance(problem, Exception):
             result.skipped[f"problem {name!r} does not load ({format_error(problem, frames=0)})"] += 1
             continue
-        new = rescored_row(row, problem)
+        new = rescored_row(row, problem, support_level)
         diff = [k for k in SCORE_FIELDS if not _same(row.get(k), new.get(k))]
         result.changed.update(diff)
         result.rows_changed += bool(diff)

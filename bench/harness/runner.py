@@ -27,6 +27,8 @@ import traceback
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
+import numpy as np
+
 import methods as method_registry
 import problems as problem_registry
 from bench.harness.isolation import IsolatedMethodError, run_isolated
@@ -35,6 +37,7 @@ from bench.harness.store import canonical_json, to_jsonable
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError, UnknownNameError
 from bench.kernel.scoring import SCORER_VERSION, lqg_reference, score
+from bench.kernel.support import support_scores
 from bench.toolkit.environment import env_spec, make_environment
 from bench.toolkit.method import Series, Synthesis, method_id, support_reason
 from bench.toolkit.targets import absolute_target
@@ -372,6 +375,28 @@ def reference_columns(problem: Any) -> dict[str, float | int]:
     return {"lqg_cost": ref.cost, "lqg_m_d": ref.m_d, **order}
 
 
+#: The columns of `support_columns`, empty (None) when a row has no perturbation set.
+SUPPORT_COLUMNS = ("support_level", "stable_over_support", "cost_expected", "cost_worst", "support_certificate",
+                   "support_tolerance")
+
+
+def support_columns(problem: Any, controller: Controller, levels: Any) -> dict[str, Any]:
+    """``support_level`` (one ``b_i`` per input), ``stable_over_support``, ``cost_expected``, ``cost_worst``,
+    ``support_certificate`` and ``support_tolerance`` of `bench.kernel.support.support_scores`; all None
+    when ``levels`` is None or zero."""
+    if levels is None or not np.any(np.asarray(levels, dtype=float)):
+        return dict.fromkeys(SUPPORT_COLUMNS)
+    s = support_scores(problem, controller, tuple(np.atleast_1d(np.asarray(levels, dtype=float)).tolist()))
+    return {"support_level": list(s.levels), "stable_over_support": s.stable, "cost_expected": s.cost_expected,
+            "cost_worst": s.cost_worst, "support_certificate": s.certificate, "support_tolerance": s.tolerance}
+
+
+def trained_levels(method: Any, params: Mapping[str, Any]) -> Any:
+    """The perturbation level a method's row trained against (its `perturbation_parameter`), or None."""
+    name = getattr(method, "perturbation_parameter", None)
+    return params.get(name) if name else None
+
+
 def _usage_columns(env: Any) -> dict[str, int]:
     """The row's ``oracle_*`` columns: what the harness's environment answered (none for a model-based cell)."""
     if env is None:
@@ -472,22 +497,25 @@ def run_cell(cell: Cell, isolate: bool = True) -> dict[str, Any]:
     row.update(controller=synthesis.controller.to_dict(), iterations=synthesis.iterations,
                evaluations=synthesis.evaluations, converged=synthesis.converged,
                solver_status=str(synthesis.solver_status or "not reported"), info=to_jsonable(synthesis.info))
-    row.update(score_columns(problem, synthesis.controller))
+    row.update(score_columns(problem, synthesis.controller, trained_levels(method, params)))
     row.update(collect())
     return row
 
 
-def score_columns(problem: Any, controller: Controller) -> dict[str, Any]:
+def score_columns(problem: Any, controller: Controller, support_levels: Any = None) -> dict[str, Any]:
     """The columns the scorer fills in a row: every `Scores` field, ``estimated``, ``scorer_version``,
     ``score_time``, and the ``status`` and ``error`` they imply (``ok``; ``failed`` for an unstable loop
-    or a scorer error). Shared by `run_cell` and `bench.harness.rescore`."""
+    or a scorer error). With ``support_levels`` (a level ``b`` or one per input) not all zero, also the
+    scores over that perturbation set (`support_columns`). Shared by `run_cell`, `bench.harness.submit`
+    and `bench.harness.rescore`."""
     t1 = time.perf_counter()
     try:
         scores = score(problem, controller)
+        support = support_columns(problem, controller, support_levels)
     except Exception as exc:  # noqa: BLE001
         return {"status": "failed", "error": f"scoring failed: {format_error(exc)}",
                 "score_time": time.perf_counter() - t1, "scorer_version": SCORER_VERSION}
-    out: dict[str, Any] = {"score_time": time.perf_counter() - t1, **to_jsonable(scores.to_dict()),
+    out: dict[str, Any] = {"score_time": time.perf_counter() - t1, **to_jsonable(scores.to_dict()), **support,
                            "estimated": False, "scorer_version": SCORER_VERSION}
     if scores.stable:
         out.update(status="ok", error=None)

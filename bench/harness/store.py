@@ -36,6 +36,11 @@ Row format
   ``solver_status`` (what the solver or search reported, or why it did not run), ``info`` (dict),
   ``score_time`` (s) and ``scorer_version`` (`bench.kernel.scoring.SCORER_VERSION` of the scorer that
   computed the scores; None for rows scored before versions were recorded or never scored);
+- scores over the input-perturbation set of a row trained against one (a method's
+  ``perturbation_parameter``) or asked for (``score``/``rescore --support-level``):
+  ``support_level`` (list, ``b_i`` per input), ``stable_over_support`` (bool, None if undetermined),
+  ``cost_expected``, ``cost_worst`` (``inf`` unless stable over the set), ``support_certificate`` (how
+  stability was decided) and ``support_tolerance`` (`bench.kernel.support`); None / ``nan`` otherwise;
 - ``origin``: ``"built-in"``, ``"plugin"`` (a method installed through an entry point), ``"external"`` (a
   controller scored with ``bench score``), ``"unknown"``; None for rows written before the column existed;
 - provenance: the keys of `bench.harness.provenance.FIELDS` and ``command`` (the CLI line that ran it).
@@ -81,7 +86,8 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("controller", "json"), ("synthesis_time", "real"), ("iterations", "int"), ("evaluations", "int"),
     ("oracle_evaluations", "int"), ("oracle_rollouts", "int"), ("oracle_steps", "int"), ("oracle_calls", "int"),
     ("converged", "bool"), ("solver_status", "text"), ("info", "json"), ("score_time", "real"),
-    ("scorer_version", "int"),
+    ("scorer_version", "int"), ("support_level", "json"), ("stable_over_support", "bool"), ("cost_expected", "real"),
+    ("cost_worst", "real"), ("support_certificate", "text"), ("support_tolerance", "real"),
     *((name, "text") for name in PROVENANCE_FIELDS), ("command", "text"),
 )
 _KIND = dict(COLUMNS)

@@ -74,6 +74,7 @@ from bench.toolkit.estimated_margins import (
     estimate_margins,
 )
 from bench.toolkit.method import Series, method_id
+from bench.toolkit.perturbation import PerturbationLevel
 from bench.toolkit.scales import LIMIT, SPACE_MODES, Spaces
 
 #: File suffixes `read_controllers` reads.
@@ -403,20 +404,29 @@ def _identity(problem: "Problem", name: str, params: dict[str, Any], seed: int, 
     return row
 
 
+def _levels(support_level: Any, problem: "Problem") -> tuple[float, ...] | None:  # noqa: F821
+    """``support_level`` checked against the problem's inputs (None stays None)."""
+    if support_level is None:
+        return None
+    return tuple(PerturbationLevel.of(support_level, problem.n_inputs, field="--support-level").levels.tolist())
+
+
 def controller_row(problem: "Problem", controller: Controller, *, name: str, params: dict[str, Any],  # noqa: F821
-                   seed: int, source: str, split: tuple[str, ...] = ()) -> dict[str, Any]:
-    """The row of a checked controller, scored exactly by `bench.score` (not written)."""
+                   seed: int, source: str, split: tuple[str, ...] = (), support_level: Any = None) -> dict[str, Any]:
+    """The row of a checked controller, scored exactly by `bench.score` (not written); with
+    ``support_level`` also over that input-perturbation set (`bench.kernel.support`)."""
     row = _identity(problem, name, params, seed, split)
-    row.update(external_score_columns(problem, controller), controller=controller.to_dict(),
+    row.update(external_score_columns(problem, controller, support_level), controller=controller.to_dict(),
                solver_status=f"external: scored from {source}", info={"source": source})
     row.update(collect())
     return row
 
 
-def external_score_columns(problem: "Problem", controller: Controller) -> dict[str, Any]:  # noqa: F821
+def external_score_columns(problem: "Problem", controller: Controller,  # noqa: F821
+                           support_level: Any = None) -> dict[str, Any]:
     """`bench.harness.runner.score_columns` for a user's controller: an unstable loop's margins are
     ``nan`` (not measured), never the scorer's ``m_d = 1``."""
-    out = score_columns(problem, controller)
+    out = score_columns(problem, controller, support_level)
     if out.get("stable") is False:
         out.update(_NO_MARGINS)
     return out
@@ -479,7 +489,7 @@ def _write(rows: list[dict[str, Any]], db: str | Path, command: str | None) -> l
 def submit(problem: Any, controller: Any = None, *, policy: Any = None, name: str, db: str | Path = DEFAULT_PATH,
            params: Mapping[str, Any] | None = None, seed: int = 0, spaces: str = "raw", limit: float = LIMIT,
            simulation: Mapping[str, Any] | None = None, split_by: Sequence[str] = (),
-           command: str | None = None) -> dict[str, Any]:
+           command: str | None = None, support_level: Any = None) -> dict[str, Any]:
     """Score one controller or policy on ``problem`` and store it as a row (module docstring).
 
     Parameters
@@ -510,6 +520,9 @@ def submit(problem: Any, controller: Any = None, *, policy: Any = None, name: st
         Parameters each of whose values makes a series of its own.
     command : str, optional
         Recorded in the row's ``command`` column.
+    support_level : float or tuple of float, optional
+        Also score a controller over the input-perturbation set of this level (`bench.kernel.support`;
+        not for policies, which are scored by simulation).
 
     Returns
     -------
@@ -530,6 +543,8 @@ def submit(problem: Any, controller: Any = None, *, policy: Any = None, name: st
     clean, split = _params(params, split_by)
     if (controller is None) == (policy is None):
         raise InvalidDataError("submit", "give a controller or a policy (exactly one)")
+    if policy is not None and support_level is not None:
+        raise InvalidDataError("--support-level", "applies to controllers (scored exactly), not to a policy")
     if policy is not None:
         source = policy if isinstance(policy, str) else getattr(policy, "__qualname__", type(policy).__qualname__)
         obj = load_policy(policy) if isinstance(policy, str) else policy
@@ -543,17 +558,18 @@ def submit(problem: Any, controller: Any = None, *, policy: Any = None, name: st
             ctrl, source = found[0]
         else:
             ctrl, source = as_controller(controller, prob), "python (bench.harness.submit.submit)"
-        row = controller_row(prob, ctrl, name=label, params=clean, seed=seed, source=source, split=split)
+        row = controller_row(prob, ctrl, name=label, params=clean, seed=seed, source=source, split=split,
+                             support_level=_levels(support_level, prob))
     return _write([row], db, command)[0]
 
 
 def score_files(problem: Any, paths: Iterable[str | Path], *, name: str, db: str | Path = DEFAULT_PATH,
                 params: Mapping[str, Any] | None = None, seed: int = 0, split_by: Sequence[str] = (),
-                command: str | None = None) -> list[dict[str, Any]]:
+                command: str | None = None, support_level: Any = None) -> list[dict[str, Any]]:
     """Score every controller in ``paths`` and store them all, or nothing (module docstring).
 
     The ``k``-th controller (across the files, in order) is stored with seed ``seed + k``. Returns
-    the stored rows, in that order.
+    the stored rows, in that order. ``support_level`` as in `submit`.
 
     Raises
     ------
@@ -568,6 +584,7 @@ def score_files(problem: Any, paths: Iterable[str | Path], *, name: str, db: str
     if not paths:
         raise InvalidDataError("FILE", "no controller file given")
     found = [item for path in paths for item in read_controllers(path, prob)]
-    rows = [controller_row(prob, ctrl, name=label, params=clean, seed=seed + k, source=where, split=split)
-            for k, (ctrl, where) in enumerate(found)]
+    levels = _levels(support_level, prob)
+    rows = [controller_row(prob, ctrl, name=label, params=clean, seed=seed + k, source=where, split=split,
+                           support_level=levels) for k, (ctrl, where) in enumerate(found)]
     return _write(rows, db, command)

@@ -130,6 +130,10 @@ class Method:
     series : Series
         How the method's rows form series in the report (default: all rows of the method are
         one trade-off curve).
+    perturbation_parameter : str or None
+        The parameter holding the input-perturbation level ``b`` the method trains against (declared
+        with `bench.toolkit.perturbation.PerturbationLevel.parameter`), or None. Rows with a nonzero
+        level are also scored over the whole perturbation set (`bench.kernel.support`).
     """
 
     name: ClassVar[str] = ""
@@ -139,6 +143,7 @@ class Method:
     grid: ClassVar[Mapping[str, Sequence[Any]]] = {}
     stochastic: ClassVar[bool] = True
     series: ClassVar[Series] = Series()
+    perturbation_parameter: ClassVar[str | None] = None
 
     def synthesize(self, task: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
         """Return a controller for ``task`` (a `Problem` or an `Environment`, see ``access``)."""
