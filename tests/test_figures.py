@@ -183,3 +183,24 @@ def test_levels_without_a_stable_trial_get_a_table_but_no_figure(tmp_path: Path)
     assert "No trial returned a stable controller: nothing to plot." in md
     assert "| 0.4 | 0/2 |" in md
     assert not (tmp_path / "f").exists()
+
+
+def test_support_columns_count_and_average_only_trials_stable_over_their_set() -> None:
+    def with_support(r: dict, stable: bool | None, expected: float, worst: float) -> dict:
+        return {**r, "support_level": [0.3], "stable_over_support": stable, "cost_expected": expected,
+                "cost_worst": worst}
+
+    rows = [with_support(row("doyle", 0.3, 0), True, 2.0 * LQG_COST, 3.0 * LQG_COST),
+            with_support(row("doyle", 0.3, 1), True, 4.0 * LQG_COST, 5.0 * LQG_COST),
+            with_support(row("doyle", 0.3, 2), False, math.inf, math.inf),
+            with_support(row("doyle", 0.3, 3), None, 9.0 * LQG_COST, 9.0 * LQG_COST),
+            row("doyle", 0.3, 4),  # stored before support scores existed
+            row("doyle", 0.0, 0)]
+    stats = {s.b: s for s in figures.level_stats(rows)}
+    s = stats[0.3]
+    assert (s.n_support, s.n_support_stable, s.n_support_undetermined) == (4, 2, 1)
+    np.testing.assert_allclose(s.expected_ratio, [2.0, 4.0], rtol=1e-12)
+    body = {line[0]: line for line in figures.stats_table(list(stats.values()))}
+    assert body["0.3"][5:] == ["2/4 (1 undetermined)", f"3 ± {np.std([2.0, 4.0], ddof=1):.3g}",
+                               f"4 ± {np.std([3.0, 5.0], ddof=1):.3g}"]
+    assert body["0"][5:] == ["—", "—", "—"]  # nominal training: no perturbation set

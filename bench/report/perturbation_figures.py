@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -91,6 +91,11 @@ class LevelStats:
         Rows with status ok (stable or not), failed or timed out, and ok rows whose loop is unstable.
     cost, cost_ratio, m_d : numpy.ndarray
         Per-trial values of the stable ok rows, in row order.
+    n_support, n_support_stable, n_support_undetermined : int
+        Stable ok rows scored over their perturbation set (``support_level`` stored), those stable over
+        the whole set, and those for which that is undetermined.
+    expected_ratio, worst_ratio : numpy.ndarray
+        ``cost_expected / J_LQG`` and ``cost_worst / J_LQG`` of the rows stable over the whole set.
     """
 
     b: float
@@ -100,6 +105,11 @@ class LevelStats:
     cost: np.ndarray
     cost_ratio: np.ndarray
     m_d: np.ndarray
+    n_support: int = 0
+    n_support_stable: int = 0
+    n_support_undetermined: int = 0
+    expected_ratio: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    worst_ratio: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @staticmethod
     def mean_std(values: np.ndarray) -> tuple[float, float]:
@@ -138,11 +148,18 @@ def level_stats(rows: Iterable[dict[str, Any]]) -> list[LevelStats]:
         g = groups[b]
         ok = [r for r in g if r["status"] == "ok"]
         good = [r for r in ok if r.get("stable") and all(_finite(r, k) for k in ("cost", "cost_ratio", "m_d"))]
+        scored = [r for r in good if r.get("support_level")]
+        over = [r for r in scored if r.get("stable_over_support") is True and _finite(r, "lqg_cost")
+                and _finite(r, "cost_expected")]
         out.append(LevelStats(
             b=b, n_ok=len(ok), n_failed=len(g) - len(ok), n_unstable=len(ok) - len(good),
             cost=np.array([float(r["cost"]) for r in good]),
             cost_ratio=np.array([float(r["cost_ratio"]) for r in good]),
-            m_d=np.array([float(r["m_d"]) for r in good])))
+            m_d=np.array([float(r["m_d"]) for r in good]),
+            n_support=len(scored), n_support_stable=sum(r.get("stable_over_support") is True for r in scored),
+            n_support_undetermined=sum(r.get("stable_over_support") is None for r in scored),
+            expected_ratio=np.array([float(r["cost_expected"]) / float(r["lqg_cost"]) for r in over]),
+            worst_ratio=np.array([float(r["cost_worst"]) / float(r["lqg_cost"]) for r in over])))
     return out
 
 
@@ -249,16 +266,24 @@ def _pm(mean: float, std: float, digits: int = 5) -> str:
 
 
 def stats_table(stats: Sequence[LevelStats]) -> list[list[str]]:
-    """Table body: level, n trials (ok/failed), mean ± std cost ratio, mean ± std m_d, min/max m_d."""
+    """Table body: level, n trials (ok/failed), mean ± std cost ratio, mean ± std m_d, min/max m_d, and over
+    the whole perturbation set: how many trials are stable on all of it, mean ± std expected and worst cost
+    ratio of those."""
     body = []
     for s in stats:
         n = f"{s.n_ok}/{s.n_failed}" + (f" ({s.n_unstable} unstable)" if s.n_unstable else "")
         mm = f"{s.m_d.min():.5g} / {s.m_d.max():.5g}" if s.m_d.size else "—"
-        body.append([f"{s.b:g}", n, _pm(*s.mean_std(s.cost_ratio)), _pm(*s.mean_std(s.m_d)), mm])
+        support = "—"
+        if s.n_support:
+            support = f"{s.n_support_stable}/{s.n_support}" + (
+                f" ({s.n_support_undetermined} undetermined)" if s.n_support_undetermined else "")
+        body.append([f"{s.b:g}", n, _pm(*s.mean_std(s.cost_ratio)), _pm(*s.mean_std(s.m_d)), mm, support,
+                     _pm(*s.mean_std(s.expected_ratio)), _pm(*s.mean_std(s.worst_ratio))])
     return body
 
 
-TABLE_HEADERS = ("trials (ok/failed)", "cost ratio J/J_LQG", "m_d", "min / max m_d")
+TABLE_HEADERS = ("trials (ok/failed)", "cost ratio J/J_LQG", "m_d", "min / max m_d", "stable over support",
+                 "E[J]/J_LQG over support", "max J/J_LQG over support")
 
 
 def _caption(stats: Sequence[LevelStats], level: str) -> str:
@@ -313,7 +338,10 @@ def perturbation_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
              "level `b`; per-channel levels: the largest). Blue x: one trial; cyan dashed: mean and mean ± 1 std "
              "(ddof=1) over the trials at each level; red dashed: the optimal LQG controller. Failed or timed-out "
              "trials are counted, not plotted; trials that returned an unstable loop are counted and left out of "
-             "the statistics."]
+             "the statistics. The last three columns score each trial over the whole perturbation set it trained "
+             "against (input gains 1 + U[-b_i, b_i], `bench.kernel.support`): how many trials are stable for every "
+             "gain in it, and, for those, the exact expected and worst cost over it; a trial unstable somewhere "
+             "on the set has an infinite expected cost and is counted, not averaged."]
     for problem, confs in selected.items():
         ref = reference_of(r for r in rows if r.get("problem") == problem)
         parts += ["", f"### {problem}", ""]
