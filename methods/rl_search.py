@@ -32,17 +32,30 @@ Algorithm (Venkataraman & Seiler, Algorithm 1, vectorised across initialisations
    cost and no gradient on that draw and waits for the next. Because the cost grows without bound
    as a sampled gain approaches the edge of the stable range, minimising the expected cost pushes
    the stability margins outwards: this is the seed's robustness knob.
-3. Return the chain with the lowest expected cost on a fresh draw, among chains whose nominal
-   loop is stable (if no chain stabilises every plant of that draw: the fewest destabilised
-   plants, then the lowest mean cost over the others, reported in ``info``). A nominally unstable
-   result is never returned (`MethodError`, a failed row).
+   The deterministic modes (``quadrature``, ``support``, ``step``: a fixed objective) then polish
+   the `_POLISH_CHAINS` best chains by `_POLISH_ITERATIONS` L-BFGS iterations on the same exact
+   cost and gradient: gradient steps alone stop short of their optimum (flexible, ``support``,
+   ``b = 0.4``: the expected cost spread 1.8% over seeds 0-4 after 1000 steps, 0.15% polished).
+3. Return the best policy seen, as Algorithm 1 does: the final chains and the starting draws are
+   ranked together by their expected cost on one evaluation set (a fresh draw; the fixed nodes in
+   ``quadrature`` and ``support`` modes), among policies whose nominal loop is stable (if none
+   stabilises every plant of that set: the fewest destabilised plants, then the lowest mean cost over
+   the others, reported in ``info``). So the result is never worse on that set than the best
+   starting draw; ``n_steps = 0`` is pure random search. ``info`` reports how many chains started
+   and how many are still finite at the end. A nominally unstable result is never returned
+   (`MethodError`, a failed row).
 
 Input perturbations (``perturbation``; ``b`` per channel, a float or a tuple)
 ``episode``: plant input multiplied by ``Delta_i = 1 + delta_i``, ``delta_i ~ U[-b_i, b_i]``
 independent per channel, constant over an evaluation and redrawn for every evaluation (every
 gradient step, every chain); the expectation is the mean over ``n_pert`` plants, the first one
 nominal. ``quadrature``: the same expectation by ``n_pert``-point Gauss-Legendre per channel
-(tensor product for several inputs; deterministic). ``disk``: ``Delta_i ~ U[1/m_i, m_i]`` with
+(tensor product for several inputs; deterministic). ``support``: the exact expectation over the whole
+support, by ``n_pert``-point Gauss-Lobatto per channel, whose nodes include the support's ends
+``1 +- b_i``, so a finite objective needs a loop stable at the edges (Gauss-Legendre's outermost
+node is inside, and the search learns exactly that node as its margin); the result must also be
+stable on a dense grid of the support (201 gains for one input), checked on the best
+`_DENSE_CHECKED` candidates in rank order. ``disk``: ``Delta_i ~ U[1/m_i, m_i]`` with
 ``m_i = 1 + b_i`` (the seed's footnote; same upper end as ``episode``), first plant nominal.
 ``step``: ``delta_t`` redrawn at every time step, handled exactly by the generalised Lyapunov
 equation with ``var(delta_i) = b_i^2 / 3`` (mean-square stability). See docs/rl-search.md.
@@ -54,6 +67,7 @@ import math
 from typing import Any, ClassVar, Mapping
 
 import numpy as np
+import scipy.optimize
 
 from bench.kernel.errors import MethodError
 from bench.toolkit.method import ModelFreeMethod, Series, Synthesis
@@ -76,7 +90,7 @@ _ANNEAL_N_STEPS = 500
 # relative to the policy's size.
 _START_SCALE = 1e-3
 _FIRST_STEP = 1e-2
-_PERTURBATIONS = ("episode", "quadrature", "disk", "step")
+_PERTURBATIONS = ("episode", "quadrature", "support", "disk", "step")
 _RULES = ("fixed", "backtracking")
 
 
@@ -89,11 +103,11 @@ class RlSearch(ModelFreeMethod):
     parameters: ClassVar[Mapping[str, Param]] = {
         "b": PerturbationLevel.parameter(0.0),
         "n_init": Param(10000, "initial policies drawn uniformly in the box (N_ri)", low=1),
-        "n_steps": Param(100, "gradient steps per chain (N_ga)", low=1),
+        "n_steps": Param(100, "gradient steps per chain (N_ga; 0: pure random search)", low=0),
         "step": Param(1e-6, "step size (backtracking: initial per-chain step)", low=0.0, low_open=True),
         "step_rule": Param("backtracking", "fixed step, or backtracking (accept if lower)",
                            choices=_RULES),
-        "n_pert": Param(10, "perturbed plants per evaluation (quadrature: points per channel)", low=1),
+        "n_pert": Param(10, "perturbed plants per evaluation (quadrature, support: points per channel)", low=1),
         "perturbation": Param("episode", "model of Delta (docs/rl-search.md)",
                               choices=_PERTURBATIONS),
         "order": Param(0, "controller order (0: full order n if n <= 10, else 4)", low=0),
@@ -153,6 +167,7 @@ class RlSearch(ModelFreeMethod):
             norm = np.linalg.norm(g, axis=1)
             eta = _FIRST_STEP * np.linalg.norm(theta, axis=1) / np.where(norm > 0, norm, 1.0)
         n_stable = int(theta.shape[0])
+        starts = theta.copy()  # Algorithm 1 keeps the best policy seen: the starting draws are candidates too
 
         # 2. gradient steps, all chains at once. A chain whose cost is infinite on the current
         #    draw (a freshly sampled plant it does not stabilise) has no gradient and waits.
@@ -193,36 +208,115 @@ class RlSearch(ModelFreeMethod):
         #    support, so a fresh draw can contain a plant that no chain stabilises; then the chains
         #    are ranked by how many final plants they destabilise, then by their mean cost on the
         #    others, and `info["final_unstable_samples"]` says so.
-        nominal_ok = env.policy_cost(par, theta, gradient=False).stable
-        gains, var, w = sampler.draw()
-        c, s = theta.shape[0], w.size
-        res = env.policy_cost(par, np.repeat(theta, s, axis=0), np.tile(gains, (c, 1)), np.tile(var, (c, 1)),
-                              gradient=False)
-        ok = res.stable.reshape(c, s)
-        unstable = (~ok).sum(axis=1) + np.where(nominal_ok, 0, s + 1)
-        with np.errstate(invalid="ignore"):
-            mean_ok = np.where(ok, res.cost.reshape(c, s), 0.0) @ w / np.maximum(ok @ w, 1e-300)
-        best = int(np.lexsort((mean_ok, unstable))[0])
-        if not nominal_ok[best]:
+        # 2b. deterministic objectives (quadrature, support, step): polish the best chains by L-BFGS on
+        #     the same exact expected cost and gradient.
+        polished = 0
+        if sampler.deterministic:
+            J_now, _ = objective(theta, False, draw)
+            for i in np.argsort(J_now)[:_POLISH_CHAINS]:
+                if np.isfinite(J_now[i]):
+                    theta[i], used = _polish(lambda th: objective(th, True, draw), theta[i], np.sqrt(precond),
+                                             _POLISH_ITERATIONS)
+                    polished += used
+
+        # The final chains and the starting draws are ranked together on one evaluation set, so the
+        # result is never worse on it than the best draw the search started from.
+        candidates = np.vstack([theta, starts])
+        unstable, mean_ok, nominal_ok = _rank(env, par, candidates, sampler.draw())
+        order = np.lexsort((mean_ok, unstable))
+        if not nominal_ok[order[0]]:
             raise MethodError("rl-search: every chain ended with an unstable nominal loop; lower step or use "
                               "step_rule=backtracking")
+        best = int(order[0])
+        dense_checked = 0
+        if sampler.kind == "support" and level.active:
+            # The quadrature nodes are a finite set: the result must also be stable on a dense grid of
+            # the whole support (docs/rl-search.md); the best candidates are checked in rank order.
+            dense = _dense_support(level)
+            passing = [int(i) for i in order[:_DENSE_CHECKED] if unstable[i] == 0
+                       and _rank(env, par, candidates[i:i + 1], dense)[0][0] == 0]
+            dense_checked = min(_DENSE_CHECKED, order.size)
+            if passing:
+                best = passing[0]
+            else:
+                unstable[best] = max(int(unstable[best]), 1)  # not stable over the support: no finite objective
         J_best = float(mean_ok[best]) if unstable[best] == 0 else math.inf
+        finite_end = int((unstable[:theta.shape[0]] == 0).sum())
         return Synthesis(
-            controller=par.controller(theta[best], spec.dt),
+            controller=par.controller(candidates[best], spec.dt),
             iterations=n_steps,
             evaluations=env.evaluations - start_evals,
             converged=None,
             solver_status=f"budget: {int(params['n_steps'])} gradient steps ({params['step_rule']}) from "
-                          f"{n_stable} starting chains; {int((unstable == 0).sum())} finite at the end",
+                          f"{n_stable} starting chains; {finite_end} finite at the end"
+                          + ("; best is a starting draw" if best >= theta.shape[0] and n_steps else ""),
             info={"stabilising_inits": n_stable, "nominally_stabilising_inits": n_nominal, "n_init": n_init,
-                  "theta": theta[best].tolist(), "objective": J_best, "parametrisation": par.name,
+                  "theta": candidates[best].tolist(), "objective": J_best, "parametrisation": par.name,
                   "final_unstable_samples": int(unstable[best]),
                   "perturbation": params["perturbation"], "b": b.tolist(), "accepted_steps": accepted,
-                  "reverted_steps": reverted, "chains_finite_at_end": int((unstable == 0).sum()), **annealing},
+                  "reverted_steps": reverted, "chains_started": n_stable, "chains_finite_at_end": finite_end,
+                  "best_is_start": bool(best >= theta.shape[0] or not n_steps), "dense_support_checked": dense_checked,
+                  "polish_calls": polished,
+                  **annealing},
         )
 
 
 _Draw = tuple[np.ndarray, np.ndarray, np.ndarray]
+# Support mode: candidates checked on the dense grid, and its points per channel (2 inputs: 41^2).
+_DENSE_CHECKED = 20
+_DENSE_POINTS = 201
+
+
+# Deterministic modes: chains polished by L-BFGS after the gradient steps, and its iterations.
+_POLISH_CHAINS = 5
+_POLISH_ITERATIONS = 300
+
+
+def _polish(objective: Any, theta0: np.ndarray, scale: np.ndarray, maxiter: int) -> tuple[np.ndarray, int]:
+    """L-BFGS from ``theta0`` in the coordinates ``theta = scale * y``; returns the best finite point
+    evaluated (an infinite cost is reported to the line search as a large finite one, so it backtracks)
+    and the number of objective calls."""
+    best = [float(objective(theta0[None])[0][0]), theta0.copy()]
+    calls = [1]
+
+    def fun(y: np.ndarray) -> tuple[float, np.ndarray]:
+        th = scale * y
+        J, g = objective(th[None])
+        calls[0] += 1
+        if not np.isfinite(J[0]):
+            return 1e6 * abs(best[0]), np.zeros_like(y)
+        if J[0] < best[0]:
+            best[0], best[1] = float(J[0]), th.copy()
+        return float(J[0]), scale * g[0]
+
+    scipy.optimize.minimize(fun, theta0 / scale, jac=True, method="L-BFGS-B",
+                            options={"maxiter": maxiter, "ftol": 1e-15, "gtol": 1e-12})
+    return best[1], calls[0]
+
+
+def _rank(env: Any, par: Any, theta: np.ndarray, draw: _Draw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per policy: the number of plants of ``draw`` it destabilises (``S + 1`` more if its nominal loop is
+    unstable), its weighted mean cost over the plants it stabilises, and whether its nominal loop is stable."""
+    gains, var, w = draw
+    c, s = theta.shape[0], w.size
+    nominal_ok = env.policy_cost(par, theta, gradient=False).stable
+    res = env.policy_cost(par, np.repeat(theta, s, axis=0), np.tile(gains, (c, 1)), np.tile(var, (c, 1)),
+                          gradient=False)
+    ok = res.stable.reshape(c, s)
+    unstable = (~ok).sum(axis=1) + np.where(nominal_ok, 0, s + 1)
+    with np.errstate(invalid="ignore"):
+        mean_ok = np.where(ok, res.cost.reshape(c, s), 0.0) @ w / np.maximum(ok @ w, 1e-300)
+    return unstable, mean_ok, nominal_ok
+
+
+def _dense_support(level: PerturbationLevel) -> _Draw:
+    """Evenly spaced input gains over the whole support ``prod [1 - b_i, 1 + b_i]`` (ends included):
+    `_DENSE_POINTS` per channel for one input, fewer per channel for several (at most about 2000 plants)."""
+    b = level.levels
+    per = max(3, min(_DENSE_POINTS, int(round(2000 ** (1.0 / b.size)))))
+    grids = np.meshgrid(*[np.linspace(1.0 - bi, 1.0 + bi, per) for bi in b], indexing="ij")
+    gains = np.stack([g.ravel() for g in grids], axis=1)
+    return gains, np.zeros_like(gains), np.full(gains.shape[0], 1.0 / gains.shape[0])
 
 
 def _box_starts(env: Any, par: Any, box: tuple[np.ndarray, np.ndarray], n_init: int, b: np.ndarray,
@@ -272,6 +366,15 @@ def _annealed_starts(env: Any, par: Any, chains: int, budget: int, rng: np.rando
     return theta, J, g, draw, n_nominal, info
 
 
+def _lobatto(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Lobatto nodes and weights on ``[-1, 1]`` (both ends among the ``n`` nodes; exact for
+    polynomials of degree ``2n - 3``): the interior nodes are the roots of ``P'_{n-1}``, the weights
+    ``2 / (n (n - 1) P_{n-1}(x)^2)`` (Abramowitz & Stegun 25.4.32)."""
+    P = np.polynomial.legendre.Legendre.basis(n - 1)
+    x = np.concatenate([[-1.0], np.sort(P.deriv().roots().real), [1.0]])
+    return x, 2.0 / (n * (n - 1) * P(x) ** 2)
+
+
 class _Sampler:
     """Perturbation samples for one evaluation: input gains (S, m), step variances (S, m), weights (S,)."""
 
@@ -279,12 +382,14 @@ class _Sampler:
         self.kind, self.level, self.n, self.rng = kind, level, n_pert, rng
         b, m = level.levels, level.n_channels
         self.random = kind in ("episode", "disk") and level.active and n_pert > 1
+        # A fixed, perturbed objective (not the nominal one, which the seed's search leaves as it is).
+        self.deterministic = kind in ("quadrature", "support", "step") and level.active
         if not level.active:
             self.fixed = (np.ones((1, m)), np.zeros((1, m)), np.ones(1))
         elif kind == "step":
             self.fixed = (np.ones((1, m)), level.step_variance()[None], np.ones(1))
-        elif kind == "quadrature":
-            x, w = np.polynomial.legendre.leggauss(n_pert)
+        elif kind in ("quadrature", "support"):
+            x, w = np.polynomial.legendre.leggauss(n_pert) if kind == "quadrature" else _lobatto(max(n_pert, 3))
             grids = np.meshgrid(*[1.0 + bi * x for bi in b], indexing="ij")
             weights = np.prod(np.meshgrid(*[w / 2.0] * m, indexing="ij"), axis=0)
             gains = np.stack([gr.ravel() for gr in grids], axis=1)

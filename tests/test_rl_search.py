@@ -11,9 +11,11 @@ import methods
 import problems
 from bench.harness.runner import resolve
 from bench.kernel.errors import InvalidDataError, MethodError
+from bench.kernel.support import support_scores
 from bench.toolkit.environment import make_environment
 from bench.toolkit.oracle import OracleResult
 from bench.toolkit.policies import make
+from methods.rl_search import _lobatto
 
 METHOD = methods.get("rl-search")
 
@@ -109,3 +111,37 @@ def test_environment_exposes_no_plant_matrices():
             if np.asarray(v).dtype.kind == "f" and np.asarray(v).size == M.size:
                 assert not np.allclose(np.asarray(v).ravel(), M.ravel())
     assert "policy_cost" in dir(env) and not hasattr(env, "problem")
+
+
+def _starts_objective(p, env, over, seed):
+    """The support-mode objective of every starting draw, rebuilt as the method draws them (its rng's
+    first call: uniform in the problem's box) and screened for nominal stability."""
+    params = resolve(METHOD, p.name, over)
+    par = make(params["parametrisation"], params["order"], p.n_inputs, p.n_outputs)
+    low, high = np.array(params["box_low"]), np.array(params["box_high"])
+    theta = np.random.default_rng(seed).uniform(low, high, size=(params["n_init"], par.n_theta))
+    x, w = _lobatto(params["n_pert"])
+    gains = 1.0 + params["b"] * x
+    J = np.array([sum(wk / 2 * env.cost(par.controller(t, p.Ts), np.array([g])) for g, wk in zip(gains, w))
+                  for t in theta])
+    return J
+
+
+@pytest.mark.parametrize("n_steps,step_rule,step", [(0, "backtracking", 1e-6), (3, "fixed", 1e-1)])
+def test_the_result_is_never_worse_than_the_best_starting_draw(n_steps, step_rule, step):
+    # n_steps = 0 is pure random search; a fixed step of 1e-1 throws every Doyle chain far off.
+    over = dict(b=0.2, perturbation="support", n_init=300, n_steps=n_steps, step_rule=step_rule, step=step)
+    p, env, syn, sc = _run("doyle", seed=4, **over)
+    best_start = np.min(_starts_objective(p, make_environment(p), over, seed=4))
+    assert np.isfinite(best_start)
+    assert syn.info["objective"] <= best_start * (1 + 1e-9)
+    assert 0 <= syn.info["chains_finite_at_end"] <= syn.info["chains_started"]
+
+
+def test_support_mode_is_stable_over_the_whole_support():
+    p, env, syn, sc = _run("flexible", seed=0, b=0.4, perturbation="support", n_init=2000, n_steps=200)
+    s = support_scores(p, syn.controller, 0.4)
+    assert s.stable is True
+    # The training objective (10-point Gauss-Lobatto) is the exact expectation to 1e-3 relative.
+    assert syn.info["objective"] == pytest.approx(s.cost_expected, rel=1e-3)
+    assert syn.info["dense_support_checked"] > 0 and syn.info["polish_calls"] > 0
