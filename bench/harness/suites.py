@@ -17,8 +17,9 @@ Built-in suites
 ``paper``, ``paper-doyle``, ``paper-flexible``
     The seed paper's experiments (Venkataraman & Seiler, Section III): ``rl-search`` at input
     perturbation levels ``b`` in {0, 0.1, 0.2, 0.3, 0.4}; Doyle with ``n_init=30000``, ``n_steps=100``,
-    seeds 0-19; the flexible system with ``n_init=10000``, ``n_steps=1000``, seeds 0-24; and
-    ``lqg`` on both as the reference.
+    seeds 0-19; the flexible system with ``n_init=10000``, ``n_steps=1000``, seeds 0-24; the same
+    searches on the exact expected cost over the whole support (``perturbation=support``, seeds 0-4:
+    the knob's own optimum beside the seed's sampled version); and ``lqg`` on both as the reference.
 """
 
 from __future__ import annotations
@@ -70,12 +71,19 @@ _PAPER_DOYLE = (
     SuiteEntry(problems=("doyle",), methods=("rl-search",),
                params={"b": _B_LEVELS, "n_init": (30000,), "n_steps": (100,)},
                seeds=tuple(range(20)), use_grid=False),
+    # The knob's own optimum: the exact expected cost over the whole support (docs/rl-search.md).
+    SuiteEntry(problems=("doyle",), methods=("rl-search",),
+               params={"b": _B_LEVELS, "perturbation": ("support",), "n_init": (30000,), "n_steps": (100,)},
+               seeds=tuple(range(5)), use_grid=False),
     SuiteEntry(problems=("doyle",), methods=("lqg",), seeds=(0,), use_grid=False),
 )
 _PAPER_FLEXIBLE = (
     SuiteEntry(problems=("flexible",), methods=("rl-search",),
                params={"b": _B_LEVELS, "n_init": (10000,), "n_steps": (1000,)},
                seeds=tuple(range(25)), use_grid=False),
+    SuiteEntry(problems=("flexible",), methods=("rl-search",),
+               params={"b": _B_LEVELS, "perturbation": ("support",), "n_init": (10000,), "n_steps": (1000,)},
+               seeds=tuple(range(5)), use_grid=False),
     SuiteEntry(problems=("flexible",), methods=("lqg",), seeds=(0,), use_grid=False),
 )
 
@@ -85,8 +93,8 @@ _COMPLEIB = (SuiteEntry(problems=tuple(n for n in compleib.NAMES if n not in com
 SUITES: dict[str, Suite] = {
     "quick": Suite("quick", "every problem but the COMPleib plants x every method at its default grid, seeds 0-1 "
                             "(a few minutes)", (SuiteEntry(seeds=(0, 1), exclude=compleib.NAMES),)),
-    "paper": Suite("paper", "the seed paper's experiments: rl-search at b in {0,...,0.4} and lqg, "
-                            "doyle (20 seeds) and flexible (25 seeds)", _PAPER_DOYLE + _PAPER_FLEXIBLE),
+    "paper": Suite("paper", "the seed paper's experiments: rl-search at b in {0,...,0.4} (sampled, and over the "
+                            "whole support) and lqg, doyle (20+5 seeds) and flexible (25+5 seeds)", _PAPER_DOYLE + _PAPER_FLEXIBLE),
     "paper-doyle": Suite("paper-doyle", "the paper suite, Doyle's example only", _PAPER_DOYLE),
     "paper-flexible": Suite("paper-flexible", "the paper suite, the flexible system only", _PAPER_FLEXIBLE),
     "compleib-small": Suite("compleib-small", f"the COMPleib plants of order <= {compleib.SMALL_ORDER} x every method "
