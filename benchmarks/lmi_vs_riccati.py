@@ -1,7 +1,7 @@
 """LMI (cvxpy + Clarabel) versus Riccati (slycot sb10dd) H-infinity synthesis: time per plant size.
 
-For each plant: the LMI time of `bench.toolkit.lmi.min_gamma` (gamma minimisation, rescaled re-solve,
-reconstruction: three SDPs), the time of ONE raw sb10dd call at the LMI's gamma * 1.01 (the plain
+For each plant: the LMI time of `bench.hinf_synthesis` (gamma minimisation, rescaled re-solve,
+reconstruction: three SDPs, and the closed-loop certificate), the time of ONE raw sb10dd call at the LMI's gamma * 1.01 (the plain
 baseline, mean of 20), the ratio, and both gammas (sb10dd's by bisection with a closed-loop stability check).
 Plants (LQG-balanced, as the methods use them): the built-in problems' `tradeoff_plant` (weight 1), then random plants of growing order
 with the same channel structure (one input, one output). Run: ``python benchmarks/lmi_vs_riccati.py``.
@@ -16,12 +16,12 @@ import numpy as np
 
 import problems
 from bench.kernel.lqg_solution import lqg_solution
-from bench.toolkit import lmi
 from bench.toolkit.generalized_plant import (
     GeneralizedPlant,
     lqg_balancing,
     tradeoff_plant,
 )
+from bench.toolkit.hinf import hinf_synthesis
 from bench.toolkit.riccati_reference import sb10dd_gamma
 
 warnings.filterwarnings("ignore")
@@ -65,7 +65,7 @@ def main() -> None:
     for label, P in cases:
         t0 = time.perf_counter()
         try:
-            g_lmi = lmi.min_gamma(P, "current").gamma_opt
+            g_lmi = hinf_synthesis(P, "current", balance=False).gamma  # certified by its closed loop
         except Exception as exc:  # a failed SDP is reported, not hidden
             print(f"{label:>14} {P.A.shape[0]:>3} LMI failed: {exc}")
             continue

@@ -11,6 +11,11 @@ Chilali 1997, solved by cvxpy with Clarabel), and the controller is reconstructe
 feasibility solve at ``1.002 gamma_opt``, all in LQG-balanced state coordinates
 (`bench.toolkit.generalized_plant.lqg_balancing`; without them plants with modes near the unit circle fail). ``form="delayed"`` (default) fixes ``DK = 0``, the
 benchmark's delayed convention (the LMI stays linear since ``Dhat = DK``); ``"current"`` frees DK.
+The design is `bench.toolkit.hinf.hinf_synthesis` (the public ``bench.hinf_synthesis``): a plant
+feedthrough ``D`` is loop-shifted (the controller reads ``y``), and the result is accepted when its
+closed loop is stable with exact norm at most ``gamma_reconstruction (1 + 1e-6)``, whatever the
+solver's status (an ``optimal_inaccurate`` solve that passes reads ``"..., verified"``); otherwise the
+cell fails with the numbers.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from typing import Any, ClassVar, Mapping
 from bench.kernel.lqg_solution import lqg_solution
 from bench.toolkit import lmi
 from bench.toolkit.generalized_plant import lqg_balancing, tradeoff_plant
+from bench.toolkit.hinf import hinf_synthesis
 from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
 from bench.toolkit.parameters import Param
 
@@ -45,11 +51,12 @@ class HinfLmi(ModelBasedMethod):
         params = self.validate(params)  # kinds and ranges of the declarations above
         weight = params["weight"]
         P = tradeoff_plant(problem, weight, lqg_solution(problem).cost).transformed(lqg_balancing(problem))
-        sol = lmi.min_gamma(P, str(params["form"]))
-        # min_gamma raises unless its rescaled re-solve and its reconstruction are 'optimal'
-        return Synthesis(controller=sol.controller, iterations=sol.iterations,
-                         converged=sol.statuses[1:] == ("optimal", "optimal"), solver_status=sol.status,
-                         info={"gamma": sol.gamma_opt, "gamma_reconstruction": sol.gamma_used, "form": params["form"]})
+        # Certified by the closed loop (stable, exact norm <= gamma_used (1 + tol)), else MethodError.
+        sol = hinf_synthesis(P, str(params["form"]), balance=False)  # P is LQG-balanced already
+        return Synthesis(controller=sol.controller, iterations=sol.iterations, converged=sol.converged,
+                         solver_status=sol.solver_status,
+                         info={"gamma": sol.gamma, "gamma_reconstruction": sol.gamma_used, "form": params["form"],
+                               "verified_norm": sol.verified_norm})
 
 
 ENTRY = HinfLmi

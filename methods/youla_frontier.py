@@ -18,7 +18,9 @@ peak (with a cluster around it) and every local maximum above the bound on a den
 points are added; when the exact peak already lies on the grid (the solver's own tolerance), or
 the shortfall is still below 1e-3 relative after two refinements, the bound is also tightened by
 1.5 times the shortfall or twice the previous tightening (at most 1e-3; at most ``rounds`` solves). The returned controller then passes `bench.score` with
-``m_d >= target (1 - 1e-9)``, or the cell fails with `MethodError`.
+``m_d >= target (1 - 1e-9)`` and an exact cost equal to the program's quadratic at its solution (to
+1e-8 relative), whatever the solver's status (``solver_status`` reads ``"..., verified"``), or the cell
+fails with `MethodError`.
 
 Every stable ``Q`` is a stabilising controller, so the constraint set is exactly the margin set
 restricted to the basis, and the bases are nested: the value is non-increasing in ``n_basis``
@@ -84,6 +86,9 @@ _N_FREQ_SISO, _N_FREQ_MIMO = 256, 32
 _SCS_MAX_ITERS = 100_000
 # Points of the dense grid scanned for local maxima above the bound after each solve.
 _DENSE = 4096
+# The scorer's exact cost of the realised controller must equal the program's quadratic at its solution
+# to this relative tolerance (measured: at most 1.3e-11 over the quick suite's cells).
+_COST_RTOL = 1e-8
 
 
 def auto_poles(problem: Any, count: int = AUTO_POLES) -> tuple[float, ...]:
@@ -243,10 +248,14 @@ class YoulaFrontier(ModelBasedMethod):
         s = score(problem, K)
         if not (s.stable and s.m_d >= target * (1.0 - 1e-9)):
             raise MethodError(f"youla-frontier: the scorer finds m_d = {s.m_d:.9g} < target {target} "
-                              f"(stable={s.stable})")
+                              f"(stable={s.stable}, status {statuses[-1]})")
+        model = prog.cost(q)
+        if not abs(s.cost_ratio - model) <= _COST_RTOL * model:
+            raise MethodError(f"youla-frontier: exact cost ratio {s.cost_ratio:.9g} differs from the convex "
+                              f"program's {model:.9g} (status {statuses[-1]})")
         return Synthesis(
             controller=K, iterations=iterations, converged=statuses[-1] == cp.OPTIMAL,
-            solver_status=f"{statuses[-1]} ({len(statuses)} solves, {freqs.size} frequencies)",
+            solver_status=f"{statuses[-1]}, verified ({len(statuses)} solves, {freqs.size} frequencies)",
             info={"m_d_target": target, "alpha_target": alpha_t, "n_basis": n_basis,
                   "poles": sorted(set(prog.basis.poles)),
                   "form": params["form"], "cost_ratio_model": prog.cost(q), "solves": len(statuses),

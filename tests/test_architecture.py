@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import bench
 from bench.report import document
 
 REPO = Path(__file__).resolve().parent.parent
@@ -17,7 +18,7 @@ SOURCES = ("bench", "methods", "problems", "examples", "benchmarks")
 
 #: Layer of each module prefix (longest prefix wins); a module may import its own layer and below.
 LAYERS: dict[str, int] = {
-    "bench": 0,  # the package itself: re-exports the kernel's public names
+    "bench": 0,  # the package itself: re-exports the kernel's public names (and `bench.LAZY`'s, on access)
     "bench.kernel": 0,
     "problems": 1,
     "bench.toolkit": 2,
@@ -124,3 +125,28 @@ def test_report_sections_are_declared_not_registered():
     for path in source_files("bench/report"):
         text = path.read_text(encoding="utf-8")
         assert "SECTIONS.append" not in text and "importlib" not in text, path.name
+
+
+def test_import_bench_loads_no_toolkit_and_no_cvxpy():
+    loaded = _loaded_after("import bench\nbench.GeneralizedPlant, bench.Controller, bench.score")
+    assert _above(loaded, ("bench.toolkit", "bench.harness", "bench.report", "bench.cli", "methods", "problems",
+                           "cvxpy", "clarabel", "casadi")) == []
+
+
+def test_lazy_names_resolve_only_on_access():
+    # bench.LAZY is the one place where layer 0 names a higher module: each entry is a toolkit module
+    # (never the harness, report or CLI) that defines the name, loaded when the name is first used.
+    assert bench.LAZY and all(layer(mod) == LAYERS["bench.toolkit"] for mod in bench.LAZY.values())
+    for name, mod in bench.LAZY.items():
+        loaded = _loaded_after(f"import bench\nimport sys\nassert 'cvxpy' not in sys.modules\nbench.{name}")
+        assert mod in loaded and "cvxpy" in loaded
+        assert _above(loaded, ("bench.harness", "bench.report", "bench.cli", "methods")) == []
+        assert name in dir(bench) and name in bench.__all__
+
+
+def test_the_lazy_table_is_the_only_dynamic_import_in_the_lower_layers():
+    # importlib in layers 0-2 only where it is declared: the registry's discovery and bench.LAZY's façade.
+    allowed = {"bench", "bench.kernel.registry"}
+    users = {module_name(p) for p in source_files("bench", "methods", "problems")
+             if "import_module" in p.read_text(encoding="utf-8") and layer(module_name(p)) <= LAYERS["bench.toolkit"]}
+    assert users <= allowed, users - allowed

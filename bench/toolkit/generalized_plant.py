@@ -4,7 +4,7 @@ One interconnection carries every channel the model-based baselines use. Exogeno
 ``[w_hat; v_hat; d]`` and performance outputs ``[z_x; z_u; e]``::
 
     x+ = A x + B (u + d) + Bw G_w [w_hat; v_hat]
-    y  = C x + G_v [w_hat; v_hat]
+    y  = C x + D (u + d) + G_v [w_hat; v_hat]
     [z_x; z_u] = H [x; u],   e = (u + d) - d/2
 
 with ``[G_w; G_v]`` the symmetric square root of the joint noise covariance ``[[W, S], [S', V]]``
@@ -17,104 +17,24 @@ and ``H`` that of the joint cost weight ``[[Q, N], [N', R]]`` (so ``z_x = Q^(1/2
 controller of `bench.kernel.controller` and the loop ``-K P``). So ``d -> e`` is ``S_i - I/2`` and
 ``||S_i - I/2||_inf = 1/alpha`` (symmetric disk margin, `bench.kernel.margins`).
 
-Only strictly proper plants (``D = 0``) are handled; every built-in problem is one.
+A plant feedthrough ``D`` (``y = C x + D u_plant + v`` with ``u_plant = u + d``) gives ``D22 = D`` and
+the block ``D`` in ``D21``'s ``d`` columns; the LMI synthesis handles ``D22 != 0`` by loop shifting
+(`bench.toolkit.hinf`). The type `GeneralizedPlant` itself is the kernel's
+(`bench.kernel.generalized_plant`), re-exported here.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+import scipy.linalg
 
-from bench.kernel.controller import Controller
-from bench.kernel.errors import InvalidDataError, InvalidProblemError
+from bench.kernel.errors import InvalidDataError
+from bench.kernel.generalized_plant import GeneralizedPlant
 from bench.kernel.lqg_solution import lqg_solution
+from bench.kernel.riccati import stabilising_dare
 
-
-@dataclass(frozen=True)
-class GeneralizedPlant:
-    """``x+ = A x + B1 w + B2 u``, ``z = C1 x + D11 w + D12 u``, ``y = C2 x + D21 w`` (``D22 = 0``).
-
-    Attributes
-    ----------
-    A, B1, B2, C1, C2, D11, D12, D21 : numpy.ndarray
-        The realisation.
-    dt : float
-        Sample time.
-    inputs, outputs : tuple of str
-        A label for each column of ``B1`` and row of ``C1`` (``"w0"``, ``"v0"``, ``"d0"``,
-        ``"zx0"``, ``"zu0"``, ``"e0"``, ...), used by `select`.
-    """
-
-    A: np.ndarray
-    B1: np.ndarray
-    B2: np.ndarray
-    C1: np.ndarray
-    C2: np.ndarray
-    D11: np.ndarray
-    D12: np.ndarray
-    D21: np.ndarray
-    dt: float
-    inputs: tuple[str, ...]
-    outputs: tuple[str, ...]
-
-    @property
-    def D22(self) -> np.ndarray:
-        """Zero: the plant is strictly proper."""
-        return np.zeros((self.C2.shape[0], self.B2.shape[1]))
-
-    def select(self, inputs: str | tuple[str, ...], outputs: str | tuple[str, ...]) -> "GeneralizedPlant":
-        """The sub-plant from the exogenous inputs whose labels start with ``inputs`` to the
-        performance outputs whose labels start with ``outputs`` (e.g. ``select(("w", "v"), ("zx", "zu"))``)."""
-        ins = (inputs,) if isinstance(inputs, str) else tuple(inputs)
-        outs = (outputs,) if isinstance(outputs, str) else tuple(outputs)
-        ci = [i for i, s in enumerate(self.inputs) if s.startswith(ins)]
-        ro = [i for i, s in enumerate(self.outputs) if s.startswith(outs)]
-        return GeneralizedPlant(A=self.A, B1=self.B1[:, ci], B2=self.B2, C1=self.C1[ro], C2=self.C2,
-                                D11=self.D11[np.ix_(ro, ci)], D12=self.D12[ro], D21=self.D21[:, ci], dt=self.dt,
-                                inputs=tuple(self.inputs[i] for i in ci),
-                                outputs=tuple(self.outputs[i] for i in ro))
-
-    def scaled(self, inputs: dict[str, float], outputs: dict[str, float]) -> "GeneralizedPlant":
-        """Multiply exogenous input columns / performance output rows by per-prefix factors."""
-        cin = np.array([_factor(s, inputs) for s in self.inputs])
-        rout = np.array([_factor(s, outputs) for s in self.outputs])
-        return GeneralizedPlant(A=self.A, B1=self.B1 * cin, B2=self.B2, C1=rout[:, None] * self.C1, C2=self.C2,
-                                D11=rout[:, None] * self.D11 * cin, D12=rout[:, None] * self.D12,
-                                D21=self.D21 * cin, dt=self.dt, inputs=self.inputs, outputs=self.outputs)
-
-    def transformed(self, T: np.ndarray) -> "GeneralizedPlant":
-        """The same plant in state coordinates ``x = T x_new`` (every transfer function unchanged,
-        so a controller designed for it works on the original: it sees only ``y`` and ``u``)."""
-        Ti = np.linalg.inv(T)
-        return GeneralizedPlant(A=Ti @ self.A @ T, B1=Ti @ self.B1, B2=Ti @ self.B2, C1=self.C1 @ T,
-                                C2=self.C2 @ T, D11=self.D11, D12=self.D12, D21=self.D21, dt=self.dt,
-                                inputs=self.inputs, outputs=self.outputs)
-
-    def close(self, controller: Controller) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Closed-loop realisation ``(Acl, Bcl, Ccl, Dcl)`` from ``w`` to ``z`` on ``[x; x_K]``."""
-        K = controller
-        A, B1, B2, C1, C2 = self.A, self.B1, self.B2, self.C1, self.C2
-        D11, D12, D21 = self.D11, self.D12, self.D21
-        Acl = np.block([[A + B2 @ K.DK @ C2, B2 @ K.CK], [K.BK @ C2, K.AK]])
-        Bcl = np.vstack([B1 + B2 @ K.DK @ D21, K.BK @ D21])
-        Ccl = np.hstack([C1 + D12 @ K.DK @ C2, D12 @ K.CK])
-        Dcl = D11 + D12 @ K.DK @ D21
-        return Acl, Bcl, Ccl, Dcl
-
-    def as_slycot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
-        """``(A, [B1 B2], [C1; C2], [[D11 D12]; [D21 D22]], ncon, nmeas)`` as `slycot.sb10dd` takes them."""
-        B = np.hstack([self.B1, self.B2])
-        C = np.vstack([self.C1, self.C2])
-        D = np.block([[self.D11, self.D12], [self.D21, self.D22]])
-        return self.A, B, C, D, self.B2.shape[1], self.C2.shape[0]
-
-
-def _factor(label: str, factors: dict[str, float]) -> float:
-    for prefix, value in factors.items():
-        if label.startswith(prefix):
-            return float(value)
-    return 1.0
+__all__ = ["GeneralizedPlant", "disk_channel", "h2_balancing", "h2_channel", "lqg_balancing", "lqg_plant",
+           "psd_sqrt", "riccati_balancing", "tradeoff_plant"]
 
 
 def psd_sqrt(M: np.ndarray) -> np.ndarray:
@@ -126,14 +46,10 @@ def psd_sqrt(M: np.ndarray) -> np.ndarray:
 def lqg_plant(problem: "Problem") -> GeneralizedPlant:  # noqa: F821
     """The generalised plant of the module docstring for ``problem`` (all channels, unscaled).
 
-    Raises
-    ------
-    InvalidProblemError
-        If the plant has a feedthrough ``D != 0``.
+    Labels: inputs ``w0.., v0.., d0..``, outputs ``zx0.., zu0.., e0..``. A feedthrough ``D`` of the
+    problem becomes ``D22 = D`` and ``D21``'s ``d`` block (the plant input is ``u + d``).
     """
-    if np.any(problem.D):
-        raise InvalidProblemError("D", "the generalised plant supports strictly proper plants (D = 0) only")
-    A, B, Bw, C = problem.A, problem.B, problem.Bw, problem.C
+    A, B, Bw, C, D = problem.A, problem.B, problem.Bw, problem.C, problem.D
     n, m = B.shape
     p, q = C.shape[0], Bw.shape[1]
     # Unit noises through the symmetric square root of the joint covariance [[W, S], [S', V]] and
@@ -142,14 +58,14 @@ def lqg_plant(problem: "Problem") -> GeneralizedPlant:  # noqa: F821
     noise = psd_sqrt(problem.noise_covariance)
     weight = psd_sqrt(problem.cost_weight)
     B1 = np.hstack([Bw @ noise[:q], B])
-    D21 = np.hstack([noise[q:], np.zeros((p, m))])
+    D21 = np.hstack([noise[q:], D])
     C1 = np.vstack([weight[:, :n], np.zeros((m, n))])
     D12 = np.vstack([weight[:, n:], np.eye(m)])
     D11 = np.zeros((n + 2 * m, q + p + m))
     D11[n + m:, q + p:] = 0.5 * np.eye(m)  # e = u + d - d/2
     inputs = tuple(f"w{i}" for i in range(q)) + tuple(f"v{i}" for i in range(p)) + tuple(f"d{i}" for i in range(m))
     outputs = tuple(f"zx{i}" for i in range(n)) + tuple(f"zu{i}" for i in range(m)) + tuple(f"e{i}" for i in range(m))
-    return GeneralizedPlant(A=A, B1=B1, B2=B, C1=C1, C2=C, D11=D11, D12=D12, D21=D21, dt=problem.Ts,
+    return GeneralizedPlant(A=A, B1=B1, B2=B, C1=C1, C2=C, D11=D11, D12=D12, D21=D21, D22=D, dt=problem.Ts,
                             inputs=inputs, outputs=outputs)
 
 
@@ -166,22 +82,53 @@ def disk_channel(problem: "Problem") -> GeneralizedPlant:  # noqa: F821
 def lqg_balancing(problem: "Problem") -> np.ndarray:  # noqa: F821
     """State transformation ``T`` that makes the LQG Riccati solutions equal and diagonal.
 
-    LQG balancing (Jonckheere & Silverman, IEEE TAC 28(10), 1983): with ``Pe = Lc Lc'`` and
-    ``Lc' Pc Lc = U S^2 U'``, ``T = Lc U S^(-1/2)`` gives ``T^-1 Pe T^-' = T' Pc T = S``. Used to
-    condition the LMIs (plants with modes near the unit circle fail in raw coordinates).
-    Singular Riccati solutions are regularised by ``1e-8 * trace / n``.
+    LQG balancing (Jonckheere & Silverman, IEEE TAC 28(10), 1983) of the problem's own Riccati
+    solutions (`riccati_balancing`). Used to condition the LMIs (plants with modes near the unit
+    circle fail in raw coordinates).
     """
-
     sol = lqg_solution(problem)
-    n = problem.n_states
+    return riccati_balancing(sol.Pc, sol.Pe)
+
+
+def riccati_balancing(Pc: np.ndarray, Pe: np.ndarray) -> np.ndarray:
+    """``T`` with ``T^-1 Pe T^-' = T' Pc T = S`` diagonal, for a control and a filter Riccati solution.
+
+    With ``Pe = Lc Lc'`` and ``Lc' Pc Lc = U S^2 U'``, ``T = Lc U S^(-1/2)`` (Jonckheere & Silverman,
+    IEEE TAC 28(10), 1983). Singular solutions are regularised by ``1e-8 * trace / n``.
+    """
+    n = Pc.shape[0]
 
     def reg(M: np.ndarray) -> np.ndarray:
         M = 0.5 * (M + M.T)
         return M + (1e-8 * max(np.trace(M), 1e-300) / n) * np.eye(n)
 
-    Lc = np.linalg.cholesky(reg(sol.Pe))
-    U, s, _ = np.linalg.svd(Lc.T @ reg(sol.Pc) @ Lc)
+    Lc = np.linalg.cholesky(reg(Pe))
+    U, s, _ = np.linalg.svd(Lc.T @ reg(Pc) @ Lc)
     return Lc @ U @ np.diag(s ** -0.25)
+
+
+def h2_balancing(P: GeneralizedPlant) -> np.ndarray:
+    """A state transformation ``T`` that conditions ``P`` for the LMIs (``x = T x_new``; ``D22`` ignored).
+
+    Two steps: (1) a diagonal similarity ``Ds`` that balances the rows and columns of ``A``
+    (`scipy.linalg.matrix_balance`, powers of 2, so exact; it undoes a realisation scaled over many
+    decades); (2) `riccati_balancing` of the H2 Riccati solutions of the diagonally balanced plant:
+    the control DARE of ``(A, B2, C1'C1, D12'D12, C1'D12)`` and the filter DARE of
+    ``(A', C2', B1 B1', D21 D21', B1 D21')`` (for `lqg_plant` these are the problem's LQG equations with
+    the ``d`` and ``e`` channels added). ``T = Ds`` alone when either DARE has no stabilising solution
+    (``D12`` or ``D21`` rank deficient, or a unit-circle mode) or the product is ill-conditioned.
+    """
+    _, (scale, _) = scipy.linalg.matrix_balance(P.A, permute=False, separate=True)
+    Ds = np.diag(scale)
+    Pd = P.transformed(Ds)
+    A, B1, B2, C1, C2, D12, D21 = Pd.A, Pd.B1, Pd.B2, Pd.C1, Pd.C2, Pd.D12, Pd.D21
+    try:
+        Pc, _ = stabilising_dare(A, B2, C1.T @ C1, D12.T @ D12, C1.T @ D12)
+        Pe, _ = stabilising_dare(A.T, C2.T, B1 @ B1.T, D21 @ D21.T, B1 @ D21.T)
+        T = Ds @ riccati_balancing(np.asarray(Pc), np.asarray(Pe))
+    except (ValueError, np.linalg.LinAlgError):
+        return Ds
+    return T if np.all(np.isfinite(T)) and np.linalg.cond(T) < 1e12 else Ds
 
 
 def tradeoff_plant(problem: "Problem", weight: float, j_ref: float) -> GeneralizedPlant:  # noqa: F821

@@ -27,7 +27,8 @@ import numpy as np
 
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError, MethodError
-from bench.toolkit.generalized_plant import GeneralizedPlant
+from bench.kernel.generalized_plant import GeneralizedPlant
+from bench.kernel.lti import hinf_norm
 from bench.toolkit.method import order_limit
 
 FORMS = ("delayed", "current")
@@ -68,7 +69,17 @@ def variables(P: GeneralizedPlant, form: str = "delayed") -> LmiVariables:
 
 
 def outer(P: GeneralizedPlant, v: LmiVariables) -> tuple[Any, Any, Any, Any, Any]:
-    """``Pi1' Xcl Pi1``, ``Pi1' Xcl Acl Pi1``, ``Pi1' Xcl Bcl``, ``Ccl Pi1``, ``Dcl`` as affine expressions."""
+    """``Pi1' Xcl Pi1``, ``Pi1' Xcl Acl Pi1``, ``Pi1' Xcl Bcl``, ``Ccl Pi1``, ``Dcl`` as affine expressions.
+
+    Raises
+    ------
+    InvalidDataError
+        If ``P.D22 != 0``: the change of variables is linear only for ``D22 = 0``; synthesise for
+        ``P.without_feedthrough()`` and shift the controller back (`bench.toolkit.hinf.hinf_synthesis`).
+    """
+    if np.any(P.D22):
+        raise InvalidDataError("D22", "the LMI change of variables needs D22 = 0: synthesise for "
+                               "P.without_feedthrough() and shift the controller (bench.hinf_synthesis does)")
     A, B1, B2, C1, C2 = P.A, P.B1, P.B2, P.C1, P.C2
     D11, D12, D21 = P.D11, P.D12, P.D21
     n = A.shape[0]
@@ -116,14 +127,25 @@ def run_clarabel(problem: cp.Problem) -> None:
         problem.solve(solver=cp.CLARABEL)
 
 
+#: Solver statuses whose values are read and then certified by the closed loop (`certify_hinf`);
+#: any other status (infeasible, unbounded, solver error) is a failure (cvxpy's ``SOLUTION_PRESENT``).
+SOLUTION_STATUSES = tuple(cp.settings.SOLUTION_PRESENT)
+#: Relative tolerance of the closed-loop certificate ``||T||_inf <= bound (1 + VERIFY_RTOL)``. The
+#: exact norm (`bench.kernel.lti.hinf_norm`) is certified to 2e-10 relative; the rest absorbs the
+#: conic solver's feasibility tolerance (Clarabel's default 1e-8, on problems scaled to gamma ~ 1).
+#: Reconstructions at ``1.002 gamma_opt`` have come out 0.06-0.2% below the level on the built-in
+#: problems, so the tolerance is not what makes them pass.
+VERIFY_RTOL = 1e-6
+
+
 @dataclass(frozen=True)
 class GammaSolution:
-    """Result of `min_gamma`.
+    """Result of `min_gamma` (not yet certified: see `certify_hinf`).
 
     Attributes
     ----------
     gamma_opt : float
-        The least ``gamma`` found (rescaled re-solve, status ``optimal``).
+        The least ``gamma`` found (rescaled re-solve).
     gamma_used : float
         ``margin * gamma_opt``, the level at which the controller was reconstructed.
     controller : Controller
@@ -146,16 +168,65 @@ class GammaSolution:
         return ", ".join(self.statuses)
 
 
-def solve(problem: cp.Problem, what: str) -> int:
-    """Solve with Clarabel; anything but ``optimal`` raises `MethodError`. Returns the iteration count."""
+def solve(problem: cp.Problem, what: str) -> tuple[int, str]:
+    """Solve with Clarabel and return ``(iterations, status)``.
+
+    Any status with a solution (``optimal``, ``optimal_inaccurate``, ``user_limit``) is returned for
+    the caller to certify by the closed loop; the word of the solver is not the guarantee.
+
+    Raises
+    ------
+    MethodError
+        If Clarabel fails, or the status has no solution (infeasible, unbounded and their
+        inaccurate variants).
+    """
     try:
         run_clarabel(problem)
     except cp.error.SolverError as exc:
         raise MethodError(f"{what}: Clarabel failed ({exc})") from exc
-    if problem.status != cp.OPTIMAL:
-        raise MethodError(f"{what}: SDP status {problem.status!r} (need 'optimal')")
+    if problem.status not in SOLUTION_STATUSES:
+        raise MethodError(f"{what}: SDP status {problem.status!r} (no solution)")
     stats = problem.solver_stats
-    return int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
+    iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
+    return iters, str(problem.status)
+
+
+def certify_hinf(P: GeneralizedPlant, controller: Controller, bound: float, status: str,
+                 rtol: float = VERIFY_RTOL) -> float:
+    """The exact closed-loop norm ``||T_zw||_inf`` of ``P`` with ``controller``, checked against ``bound``.
+
+    Parameters
+    ----------
+    P : GeneralizedPlant
+        The plant the controller is for (``D22`` included).
+    controller : Controller
+        The controller reading ``P``'s measurement ``y``.
+    bound : float
+        The level the SDP claims (``gamma_used``).
+    status : str
+        The solver's statuses, quoted in the error.
+    rtol : float
+        Accepted when the loop is stable and the norm is ``<= bound (1 + rtol)``.
+
+    Returns
+    -------
+    float
+        The norm (`bench.kernel.lti.hinf_norm`, certified to ``2e-10`` relative).
+
+    Raises
+    ------
+    MethodError
+        If the closed loop is unstable or its norm exceeds the bound, with the numbers.
+    """
+    cl = P.close(controller)
+    rho = float(np.max(np.abs(np.linalg.eigvals(cl[0])))) if cl[0].size else 0.0
+    if not rho < 1.0:
+        raise MethodError(f"closed loop unstable (spectral radius {rho:.6g} >= 1) with the SDP's controller "
+                          f"(status {status})")
+    norm = hinf_norm(*cl, P.dt).value
+    if not norm <= bound * (1.0 + rtol):
+        raise MethodError(f"closed-loop norm {norm:.6g} exceeds the SDP's bound {bound:.6g} (status {status})")
+    return norm
 
 
 def reconstruct(P: GeneralizedPlant, v: LmiVariables) -> Controller:
@@ -196,40 +267,50 @@ def min_gamma(P: GeneralizedPlant, form: str = "delayed", *, margin: float = 1.0
 
     Steps (numerical care): (1) minimise ``gamma``; (2) rescale the exogenous channels by
     ``1/sqrt(gamma_1)`` so that the optimum is near 1 and minimise again, which is what is
-    reported (status must be ``optimal``); (3) solve the feasibility problem at
-    ``margin * gamma_opt`` (strictly inside the feasible set, so well posed) and reconstruct.
-    ``extra(P, v)`` may return further constraints on the variables (used by the mixed design).
+    reported; (3) solve the feasibility problem at ``margin * gamma_opt`` (strictly inside the
+    feasible set, so well posed) and reconstruct. ``extra(P, v)`` may return further constraints on
+    the variables (used by the mixed design). Inaccurate solves are kept: the caller certifies the
+    controller by its closed loop (`certify_hinf`), whatever the statuses say.
+
+    Parameters
+    ----------
+    P : GeneralizedPlant
+        With ``D22 = 0`` (see `outer`).
+    form : {"delayed", "current"}
+        ``"delayed"`` fixes ``DK = 0``.
+    margin : float
+        Reconstruction level relative to ``gamma_opt``.
 
     Returns
     -------
     GammaSolution
+
+    Raises
+    ------
+    MethodError
+        If a solve fails or ends without a solution (`solve`), or ``gamma`` is not positive.
     """
-    def _minimise(plant: GeneralizedPlant, strict: bool) -> tuple[float, int, str]:
+    def _minimise(plant: GeneralizedPlant, what: str) -> tuple[float, int, str]:
         v = variables(plant, form)
         g = cp.Variable()
         cons = hinf_constraint(plant, v, g) + (extra(plant, v) if extra else [])
         prob = cp.Problem(cp.Minimize(g), cons)
-        if strict:
-            return float(g.value) if solve(prob, "H-infinity LMI (gamma minimisation)") >= 0 else 0.0, \
-                int(prob.solver_stats.num_iters or 0), str(prob.status)
-        try:
-            run_clarabel(prob)
-        except cp.error.SolverError as exc:
-            raise MethodError(f"H-infinity LMI: Clarabel failed ({exc})") from exc
-        if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or g.value is None:
-            raise MethodError(f"H-infinity LMI (gamma minimisation): SDP status {prob.status!r}")
-        return float(g.value), int(prob.solver_stats.num_iters or 0), str(prob.status)
+        iters, status = solve(prob, what)
+        if g.value is None:
+            raise MethodError(f"{what}: the SDP returned no value (status {status!r})")
+        return float(g.value), iters, status
 
-    g1, it1, st1 = _minimise(P, strict=False)
+    g1, it1, st1 = _minimise(P, "H-infinity LMI (gamma minimisation)")
     if not g1 > 0:
         raise MethodError(f"H-infinity LMI: non-positive gamma {g1!r}")
     s = 1.0 / np.sqrt(g1)
     Ps = P.scaled({"": s}, {"": s})
-    g2, it2, st2 = _minimise(Ps, strict=True)
+    g2, it2, st2 = _minimise(Ps, "H-infinity LMI (rescaled gamma minimisation)")
+    if not g2 > 0:
+        raise MethodError(f"H-infinity LMI: non-positive rescaled gamma {g2!r}")
     gamma_opt = g2 * g1
     v = variables(Ps, form)
     cons = hinf_constraint(Ps, v, margin * g2) + (extra(Ps, v) if extra else [])
     feasibility = cp.Problem(cp.Minimize(0), cons)
-    it3 = solve(feasibility, "H-infinity LMI (reconstruction at margin * gamma)")
-    return GammaSolution(gamma_opt, margin * gamma_opt, reconstruct(Ps, v), it1 + it2 + it3,
-                         (st1, st2, str(feasibility.status)))
+    it3, st3 = solve(feasibility, "H-infinity LMI (reconstruction at margin * gamma)")
+    return GammaSolution(gamma_opt, margin * gamma_opt, reconstruct(Ps, v), it1 + it2 + it3, (st1, st2, st3))

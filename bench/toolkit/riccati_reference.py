@@ -17,6 +17,9 @@ def sb10dd_achieves(P: GeneralizedPlant, gamma: float) -> bool:
     """True when ``sb10dd`` returns, for level ``gamma``, a controller that stabilises ``P`` and
     attains ``||T||_inf <= gamma (1 + 1e-6)``.
 
+    ``D22`` is passed to sb10dd with the rest of ``D`` (`GeneralizedPlant.as_slycot`); sb10dd's
+    controller reads ``y`` itself, and the loop is closed with ``D22`` by `GeneralizedPlant.close`.
+
     sb10dd's own success is not enough: below the optimum it sometimes returns, without error, a
     controller that does not stabilise the loop or whose closed-loop norm is far above gamma
     (spinning-satellite, weight 10: norm 3088 at gamma 150), so each candidate is checked with
@@ -38,7 +41,8 @@ def sb10dd_achieves(P: GeneralizedPlant, gamma: float) -> bool:
 
 def sb10dd_gamma(P: GeneralizedPlant, hi: float, rtol: float = 1e-6) -> float:
     """Smallest level at which `sb10dd_achieves` holds, by bisection on ``[1e-6, hi]`` (``hi`` doubled
-    until it holds)."""
+    until it holds), to ``rtol`` relative. ``P`` may have ``D22 != 0``. This is the optimum of the
+    standard problem (controller feedthrough free), the one ``hinf_synthesis(P, "current")`` solves."""
     lo = 1e-6
     while not sb10dd_achieves(P, hi):
         hi *= 2.0
