@@ -21,7 +21,8 @@ from bench.kernel.lti import dlyap
 from bench.toolkit.riccati_reference import sb10dd_gamma  # noqa: E402 - needs slycot
 
 # Cells where sb10dd's assumptions (A1)-(A4) hold (D12, D21 full rank; no unit-circle zeros) and
-# the current-form LMI solves to 'optimal' (see docs/baselines.md for the failing ones). Which
+# the current-form LMI solves to 'optimal' (chosen when only 'optimal' solves were accepted; inaccurate
+# solves that verify are covered by tests/test_hinf_synthesis.py). Which
 # boeing747 weights end 'optimal' rather than 'optimal_inaccurate' depends on the last digits of
 # the LQG-balancing transform: with the scipy DARE that bench.kernel.lqg_solution pins, 0.3 and 3 do, 0.1 does not.
 CASES = [("doyle", 0.1), ("doyle", 1.0), ("flexible", 1.0), ("flexible", 10.0), ("distillation", 1.0),
