@@ -18,7 +18,6 @@ import bench
 import methods
 import problems
 from bench.harness.runner import Cell, resolve, run_cell
-from bench.kernel import lqg_solution as lqg_module
 from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.lti import hinf_norm
 from bench.toolkit import lmi
@@ -204,29 +203,7 @@ def test_h2hinf_inaccurate_solve_that_verifies_is_accepted(monkeypatch):
 
 
 # ----------------------------------------------------------------- problems with a feedthrough D != 0
-@pytest.fixture
-def lqg_for_feedthrough(monkeypatch):
-    """The kernel's LQG solution for D != 0 problems where it is not there yet: the D = 0 twin's gains
-    and cost (a known feedthrough changes neither), its controller shifted to read ``y``
-    (`Controller.reading_measurement_with_feedthrough`). Where the kernel has it, the kernel's is used."""
-    try:
-        lqg_solution(doyle_with_feedthrough())
-        return
-    except NotImplementedError:
-        pass
-    real = lqg_module._solve
-
-    def solve(problem):
-        if not np.any(problem.D):
-            return real(problem)
-        sol = real(dataclasses.replace(problem, D=None))
-        return dataclasses.replace(sol, controller=sol.controller.reading_measurement_with_feedthrough(problem.D))
-
-    monkeypatch.setattr(lqg_module, "_solve", solve)
-    monkeypatch.setattr(lqg_module, "_CACHE", {})
-
-
-def test_lqg_plant_with_feedthrough_carries_the_scorers_loop(lqg_for_feedthrough):
+def test_lqg_plant_with_feedthrough_carries_the_scorers_loop():
     # lqg_plant's D22 and D21 blocks against the kernel's own interconnection: the disk channel closed
     # with the (shifted) LQG controller has norm 1/alpha as scored; rounding only: 1e-8.
     p = doyle_with_feedthrough()
@@ -238,7 +215,7 @@ def test_lqg_plant_with_feedthrough_carries_the_scorers_loop(lqg_for_feedthrough
 
 
 @pytest.mark.parametrize("form", ["current", "delayed"])
-def test_hinf_lmi_on_a_feedthrough_problem(lqg_for_feedthrough, form):
+def test_hinf_lmi_on_a_feedthrough_problem(form):
     p = doyle_with_feedthrough()
     s = methods.get("hinf-lmi").synthesize(p, {"weight": 1.0, "form": form}, 0)
     P = tradeoff_plant(p, 1.0, lqg_solution(p).cost)  # original coordinates, D22 = D
@@ -250,7 +227,7 @@ def test_hinf_lmi_on_a_feedthrough_problem(lqg_for_feedthrough, form):
         assert s.info["gamma"] == pytest.approx(sb10dd_gamma(P, hi=10 * s.info["gamma"]), rel=1e-2)
 
 
-def test_h2hinf_lmi_on_a_feedthrough_problem(lqg_for_feedthrough):
+def test_h2hinf_lmi_on_a_feedthrough_problem():
     p = doyle_with_feedthrough()
     s = methods.get("h2hinf-lmi").synthesize(p, {"m_d": 1.1, "m_d_factor": 1.25, "form": "delayed"}, 0)
     sc = bench.score(p, s.controller)
