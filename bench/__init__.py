@@ -4,7 +4,7 @@ Public API
 ----------
 ``Controller(AK, BK, CK, DK=None, dt=...)``, ``GeneralizedPlant(A, B1, B2, C1, C2, D11, D12, D21,
 D22=None, dt=...)``, ``score(problem, controller)``, ``disk_margin(L, skew=0.0)``, ``exact_cost``,
-``MonteCarlo`` and the exceptions; see README.md.
+``support_scores(problem, controller, b)``, ``MonteCarlo`` and the exceptions; see README.md.
 
 ``hinf_synthesis`` (and its result type ``HinfSynthesis``) belong to the building blocks
 (`bench.toolkit.hinf`, cvxpy + Clarabel): they are resolved on first access by the module
@@ -29,6 +29,7 @@ from bench.kernel.generalized_plant import GeneralizedPlant
 from bench.kernel.margins import disk_margin
 from bench.kernel.scoring import Scores, exact_cost, score
 from bench.kernel.simulate import MonteCarlo
+from bench.kernel.support import SupportScores, support_scores
 
 #: Names of a higher layer that ``bench`` offers, and the module each is read from on first access.
 #: The only place where layer 0 names a module above it (tests/test_architecture.py checks that).
@@ -48,11 +49,13 @@ __all__ = [
     "MethodError",
     "MonteCarlo",
     "Scores",
+    "SupportScores",
     "UnknownNameError",
     "disk_margin",
     "exact_cost",
     "hinf_synthesis",
     "score",
+    "support_scores",
 ]
 
 

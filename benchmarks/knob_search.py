@@ -1,0 +1,142 @@
+"""The perturbation knob's own objective: gradient search against pure random search at equal oracle use.
+
+The knob (training with input perturbations of level ``b``) optimises the expected cost over the
+input gains ``1 + U[-b, b]``. Every ``rl-search`` row trained at ``b > 0`` carries that number exactly,
+``cost_expected`` (`bench.kernel.support`: infinite unless the loop is stable for every gain of the
+support). This script compares, per problem and level, three searches on it:
+
+- ``gradient``: the seed's Algorithm 1 as the paper suite runs it (``perturbation=episode``, sampled
+  plants, the paper's ``n_init`` and ``n_steps``);
+- ``random``: pure random search, the same draws and the same sampled objective with ``n_steps=0``,
+  given as many oracle evaluations as the gradient search used (median over its seeds);
+- ``support``: the gradient search on the exact expectation over the whole support
+  (``perturbation=support``, the paper suite's second entry).
+
+``plan`` prints the ``python -m bench run`` commands of the random-search cells, their ``n_init``
+chosen from the stored gradient rows so that the evaluations match: a random search of ``N`` draws
+costs ``N`` screening evaluations, ``n_pert`` for each nominally stabilising draw, and ``n_pert + 1``
+for each of the twice ``N f`` candidates of the final ranking, with the fractions ``f`` measured by the
+gradient rows themselves (``info``). Without ``plan`` the script reads the results and prints, per
+problem and level: median oracle evaluations, trials stable over the whole support, median and best
+``cost_expected / J_LQG`` of those, and which search wins (the lowest median over trials, a trial
+unstable on the support counting as infinite).
+
+Run: ``python benchmarks/knob_search.py --db lqgbench.sqlite plan`` (then the printed commands), and
+``python benchmarks/knob_search.py --db lqgbench.sqlite [--problems doyle,flexible]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+from collections import defaultdict
+from typing import Any
+
+from bench.harness.store import Store
+
+_PAPER = {"doyle": {"n_init": 30000, "n_steps": 100}, "flexible": {"n_init": 10000, "n_steps": 1000}}
+
+
+def _kind(row: dict[str, Any]) -> str | None:
+    """Which of the three searches a stored rl-search row is (None for other configurations)."""
+    p, paper = row["params"], _PAPER.get(row["problem"])
+    if row["method"] != "rl-search" or paper is None:
+        return None
+    if p.get("perturbation") == "episode" and p.get("n_steps") == 0:
+        return "random"
+    if p.get("n_init") != paper["n_init"] or p.get("n_steps") != paper["n_steps"]:
+        return None
+    return {"episode": "gradient", "support": "support"}.get(p.get("perturbation"))
+
+
+def _level(row: dict[str, Any]) -> float:
+    b = row["params"]["b"]
+    return float(max(b)) if isinstance(b, list) else float(b)
+
+
+def _expected_ratio(row: dict[str, Any]) -> float:
+    """``cost_expected / J_LQG`` (nominal cost at ``b = 0``), infinite unless stable over the support."""
+    if row["status"] != "ok" or not row.get("stable"):
+        return math.inf
+    if _level(row) == 0.0:
+        return float(row["cost_ratio"])
+    if row.get("stable_over_support") is not True:
+        return math.inf
+    return float(row["cost_expected"]) / float(row["lqg_cost"])
+
+
+def _groups(rows: list[dict[str, Any]]) -> dict[tuple[str, float], dict[str, list[dict[str, Any]]]]:
+    out: dict[tuple[str, float], dict[str, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        kind = _kind(r)
+        if kind is not None and r["status"] != "skipped":
+            out[(r["problem"], _level(r))][kind].append(r)
+    return out
+
+
+def matched_draws(gradient: list[dict[str, Any]]) -> int:
+    """``n_init`` of a random search using the gradient rows' median oracle evaluations (two digits)."""
+    done = [r for r in gradient if r.get("oracle_evaluations")]
+    if not done:
+        raise SystemExit("no gradient row with oracle_evaluations: run the paper suite first")
+    budget = statistics.median(r["oracle_evaluations"] for r in done)
+    n_pert = done[0]["params"]["n_pert"]
+    f_nominal = statistics.median(r["info"]["nominally_stabilising_inits"] / r["info"]["n_init"] for r in done)
+    f_finite = statistics.median(r["info"]["stabilising_inits"] / r["info"]["n_init"] for r in done)
+    per_draw = 1.0 + f_nominal * n_pert + 2.0 * f_finite * (n_pert + 1)
+    n = budget / per_draw
+    digits = max(0, int(math.floor(math.log10(n))) - 1)
+    return int(round(n / 10 ** digits) * 10 ** digits)
+
+
+def plan(groups: dict, problems: list[str] | None, db: str) -> None:
+    for (problem, b), kinds in sorted(groups.items()):
+        if problems and problem not in problems or "gradient" not in kinds:
+            continue
+        seeds = sorted(r["seed"] for r in kinds.get("support", [])) or [0, 1, 2, 3, 4]
+        print(f"python -m bench run --db {db} --problems {problem} --methods rl-search --param b={b:g} "
+              f"--param n_init={matched_draws(kinds['gradient'])} --param n_steps=0 "
+              f"--seeds {min(seeds)}-{max(seeds)}")
+
+
+def compare(groups: dict, problems: list[str] | None) -> None:
+    print("problem   b    search    trials  median evals  stable/support  median E[J]/J*  best E[J]/J*")
+    for (problem, b), kinds in sorted(groups.items()):
+        if problems and problem not in problems:
+            continue
+        medians = {}
+        for kind in ("gradient", "random", "support"):
+            rows = kinds.get(kind, [])
+            if not rows:
+                continue
+            values = sorted(_expected_ratio(r) for r in rows)
+            finite = [v for v in values if math.isfinite(v)]
+            evals = [r["oracle_evaluations"] for r in rows if r.get("oracle_evaluations")]
+            medians[kind] = statistics.median(values)
+            print(f"{problem:<9} {b:<4g} {kind:<9} {len(rows):>6}  {statistics.median(evals) if evals else 0:>12.3g}"
+                  f"  {len(finite):>6}/{len(rows):<7}  {medians[kind]:>14.5g}  "
+                  f"{min(finite) if finite else math.inf:>12.5g}")
+        contest = {k: v for k, v in medians.items() if k in ("gradient", "random")}
+        if len(contest) == 2:
+            winner = min(contest, key=contest.get) if contest["gradient"] != contest["random"] else "tie"
+            print(f"{'':<15}at equal evaluations, {winner} wins on the knob's objective")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--db", required=True)
+    parser.add_argument("--problems", default=None, help="comma-separated (default doyle,flexible)")
+    parser.add_argument("what", nargs="?", choices=("plan", "compare"), default="compare")
+    args = parser.parse_args()
+    problems = args.problems.split(",") if args.problems else None
+    with Store(args.db) as store:
+        groups = _groups(store.rows(method="rl-search"))
+    if args.what == "plan":
+        plan(groups, problems, args.db)
+    else:
+        compare(groups, problems)
+
+
+if __name__ == "__main__":
+    main()
