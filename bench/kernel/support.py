@@ -214,12 +214,12 @@ def _several_inputs(problem: "Problem", controller: Controller, b: np.ndarray) -
 
 def _tensor_expectation(J: _Cost, b: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
     """Tensor Gauss-Legendre expectation over the box, 8, 16, 32, ... points per channel (fewer to start
-    with when ``8^m`` exceeds `MAX_NODES`) until two successive rules agree to `RTOL` or the next rule
+    with when ``16^m`` exceeds `MAX_NODES`) until two successive rules agree to `RTOL` or the next rule
     would exceed `MAX_NODES`; returns the value, the agreement reached (``inf`` after a single rule),
     and the last rule's nodes and costs."""
     m = b.size
     previous, tolerance = math.nan, math.inf
-    n = min(8, max(2, int(MAX_NODES ** (1.0 / m))))  # the first rule within the budget
+    n = min(8, max(2, int(MAX_NODES ** (1.0 / m)) // 2))  # so that two rules fit in the budget
     while True:
         x, w = np.polynomial.legendre.leggauss(n)
         nodes = np.array(list(itertools.product(*[1.0 + bi * x for bi in b])))
