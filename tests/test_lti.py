@@ -5,6 +5,7 @@ import pytest
 import scipy.linalg
 
 from bench.kernel.lti import (
+    HINF_TOL,
     SchurForm,
     bilinear_to_continuous,
     dlyap,
@@ -60,9 +61,9 @@ def test_hinf_norm_is_certified_against_a_dense_grid(discrete, seed):
         w = np.concatenate([[0], np.logspace(-3, 3, 20001)])
         pts = 1j * w
     grid = np.linalg.svd(freqresp(A, B, C, D, pts), compute_uv=False)[:, 0].max()
-    # The norm is a computed gain (<= true) within 2e-10 of a certified upper bound, so it must be
-    # at least the dense-grid maximum, up to rounding.
-    assert res.value >= grid * (1 - 1e-9)
+    # The norm is a computed gain (<= true) with the certified upper bound value (1 + 2 HINF_TOL),
+    # so it is at least the dense-grid maximum divided by that factor.
+    assert res.value >= grid / (1 + 2 * HINF_TOL)
     assert res.value <= grid * 1.05  # the grid is dense: it cannot miss more than a few percent
 
 

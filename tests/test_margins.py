@@ -7,6 +7,11 @@ import scipy.linalg
 
 import bench
 from bench.kernel.margins import (
+    DISK_MARGIN_TOL,
+    GAIN_CROSSING_TOL,
+    PHASE_CROSSING_TOL,
+    _is_gain_crossing,
+    _is_phase_crossing,
     _zeros,
     classical_margins_from_sensitivity,
     disk_gain_range,
@@ -31,7 +36,9 @@ def test_disk_margin_matches_python_control(name, skew):
         w = np.logspace(-4, 3, 40001)
     ref = float(control.disk_margins(L, w, skew=skew)[0])
     alpha = bench.disk_margin(L, skew=skew)
-    assert alpha <= ref * (1 + 1e-9)  # exact is never above the grid value
+    # The certified alpha is at or above the true margin by at most DISK_MARGIN_TOL, and the grid's
+    # value is at or above the true one: so never above the grid by more than that.
+    assert alpha <= ref * (1 + DISK_MARGIN_TOL)
     assert alpha == pytest.approx(ref, rel=1e-4)
 
 
@@ -91,3 +98,19 @@ def test_zeros_by_ordinary_eigenvalues_match_the_rosenbrock_pencil(d):
     assert got.size == ref.size == (n if d else n - 1)
     distance = np.abs(got[:, None] - ref[None, :])
     assert distance.min(axis=0).max() < 1e-8 and distance.min(axis=1).max() < 1e-8
+
+
+def test_crossing_tests_accept_exactly_their_stated_tolerance():
+    # Phase crossover: |Im L| <= PHASE_CROSSING_TOL max(1, |L|).
+    for mag in (0.5, 1.0, 40.0):
+        scale = max(1.0, mag)
+        inside = np.array([-mag + 0.99 * PHASE_CROSSING_TOL * scale * 1j])
+        outside = np.array([-mag + 1.01 * PHASE_CROSSING_TOL * scale * 1j])
+        assert _is_phase_crossing(inside)[0] and not _is_phase_crossing(outside)[0]
+    # Gain crossover: ||L| - 1| < GAIN_CROSSING_TOL, at any phase.
+    for phase in (0.3, 2.0, -2.9):
+        unit = np.exp(1j * phase)
+        assert _is_gain_crossing(np.array([(1 + 0.99 * GAIN_CROSSING_TOL) * unit]))[0]
+        assert not _is_gain_crossing(np.array([(1 + 1.01 * GAIN_CROSSING_TOL) * unit]))[0]
+        assert not _is_gain_crossing(np.array([(1 - 1.01 * GAIN_CROSSING_TOL) * unit]))[0]
+    assert not _is_phase_crossing(np.array([np.inf + 0j]))[0] and not _is_gain_crossing(np.array([np.nan + 0j]))[0]

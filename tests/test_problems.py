@@ -108,10 +108,12 @@ def test_lqg_exists_and_stabilises(name: str) -> None:
 @pytest.mark.parametrize("name", NEW_PROBLEMS)
 def test_multiloop_margin_not_above_loop_at_a_time(name: str) -> None:
     # Simultaneous perturbations of all channels include single-channel ones, so the all-at-once
-    # disk margin cannot exceed the smallest loop-at-a-time one (both exact to 1e-10 relative).
+    # disk margin cannot exceed the smallest loop-at-a-time one: alpha is a certified lower bound on
+    # the former, each alpha_loop at or above its true value (by at most DISK_MARGIN_TOL relative).
     p = problems.get(name)
     s = bench.score(p, lqg_solution(p).controller)
-    assert s.alpha <= min(s.alpha_loop) * (1 + 1e-9)
+    assert s.alpha <= min(s.alpha_loop)
+    assert s.alpha_multiloop_low <= s.alpha_multiloop_high
 
 
 def _siso_loop(p: Problem, i: int) -> control.StateSpace:

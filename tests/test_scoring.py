@@ -15,7 +15,7 @@ import bench
 import problems
 from bench.kernel.closed_loop import interconnect
 from bench.kernel.lqg_solution import lqg_solution
-from bench.kernel.margins import sensitivity_disk_margin
+from bench.kernel.margins import DISK_MARGIN_TOL, MULTILOOP_TOL, sensitivity_disk_margin
 from bench.kernel.scoring import closed_loop, input_sensitivity
 from bench.kernel.simulate import MonteCarlo
 
@@ -223,9 +223,15 @@ def test_multiloop_disk_margin_is_a_certified_lower_bound(name):
     s = bench.score(p, K)
     A, B, C, D = input_sensitivity(closed_loop(p, K))
     unstructured = sensitivity_disk_margin(A, B, C, D, p.Ts).alpha
-    # Ordering: full-block bound <= constant-D bound (ours) <= every loop-at-a-time margin.
-    assert unstructured <= s.alpha * (1 + 1e-9)
-    assert s.alpha <= min(s.alpha_loop) * (1 + 1e-9)
+    # Ordering: full-block margin <= certified multiloop bound (within the branch and bound's level
+    # tolerance and the full-block norm's certificate) <= every loop-at-a-time margin (each computed
+    # at or above its true value).
+    assert unstructured <= s.alpha * (1 + MULTILOOP_TOL + DISK_MARGIN_TOL)
+    assert s.alpha == s.alpha_multiloop_low <= s.alpha_multiloop_high
+    assert s.alpha <= min(s.alpha_loop)
+    # Two channels: mu equals its D-scaled bound, so the bracket closes to the stated tolerance.
+    if p.n_inputs == 2:
+        assert s.alpha_multiloop_high / s.alpha_multiloop_low - 1 <= MULTILOOP_TOL * (1 + 1e-3)
     # python-control bounds mu with frequency-dependent scalings (ab13md) on a grid: never below ours
     # by more than the grid's resolution.
     L = -K.to_statespace() * p.plant()

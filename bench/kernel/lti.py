@@ -38,6 +38,9 @@ _POINTWISE_MAX_ORDER = 200
 # Up to this order the complex Schur form comes from its own LAPACK call (zgees); beyond it from the
 # real one by rsf2csf (O(n^2) per 2x2 block), which is cheaper than zgees from about order 30 on.
 _DIRECT_COMPLEX_MAX_ORDER = 24
+#: Relative gap of the H-infinity norm certificate: `hinf_norm_of` returns a computed gain ``value``
+#: with ``value <= ||G||_inf <= value (1 + 2 HINF_TOL)`` (up to rounding in the Hamiltonian eigenvalues).
+HINF_TOL = 1e-10
 
 
 def dlyap(A: np.ndarray, W: np.ndarray) -> np.ndarray:
@@ -425,7 +428,7 @@ class HinfNorm:
 
 
 def hinf_norm(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float | None = None,
-              *, tol: float = 1e-10) -> HinfNorm:
+              *, tol: float = HINF_TOL) -> HinfNorm:
     """Exact H-infinity norm of a stable system by the Boyd-Balakrishnan / Bruinsma-Steinbuch algorithm.
 
     Parameters
@@ -453,7 +456,7 @@ def hinf_norm(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: fl
     return hinf_norm_of(schur_system(SchurForm(A, dt), B, C, D), tol=tol)
 
 
-def hinf_norm_of(sys: SchurSystem, *, tol: float = 1e-10) -> HinfNorm:
+def hinf_norm_of(sys: SchurSystem, *, tol: float = HINF_TOL) -> HinfNorm:
     """H-infinity norm of a stable `SchurSystem`, certified as in `hinf_norm`.
 
     Notes
@@ -471,7 +474,7 @@ def hinf_norm_of(sys: SchurSystem, *, tol: float = 1e-10) -> HinfNorm:
     if form.order == 0:
         return HinfNorm(_norm2(sys.D), 0.0)
     refine = form.order >= _REFINE_MIN_ORDER
-    w_try = _start_frequencies(form.continuous_poles)
+    w_try = start_frequencies(form.continuous_poles)
     g_try = sys.gain(w_try)
     i = int(np.argmax(g_try))
     lb, w_peak = float(g_try[i]), float(w_try[i])
@@ -495,9 +498,80 @@ def hinf_norm_of(sys: SchurSystem, *, tol: float = 1e-10) -> HinfNorm:
         lb, w_peak = float(g_mid[j]), float(mids[j])
         if refine and w_cross.size > 1:
             lb, w_peak = _maximise(sys, w_cross[j], w_cross[j + 1], lb, w_peak)
-    if form.discrete:
-        w_peak = 2.0 * np.arctan(w_peak) / form.dt if np.isfinite(w_peak) else np.pi / form.dt
-    return HinfNorm(lb, w_peak)
+    return HinfNorm(lb, to_rad_s(form, w_peak))
+
+
+def to_rad_s(form: SchurForm, w: float) -> float:
+    """A continuous-domain (bilinear) frequency ``w`` in rad/s: ``w`` itself, or ``2 atan(w) / dt``
+    for a discrete system (``pi / dt`` at ``w = inf``)."""
+    if not form.discrete:
+        return float(w)
+    return float(2.0 * np.arctan(w) / form.dt) if np.isfinite(w) else float(np.pi / form.dt)
+
+
+def bands_above(sys: SchurSystem, gamma: float, lo: float = 0.0, hi: float = np.inf) -> list[tuple[float, ...]]:
+    """The intervals of ``[lo, hi]`` where ``sigma_max(G(jw)) > gamma``, certified.
+
+    Parameters
+    ----------
+    sys : SchurSystem
+        A stable system.
+    gamma : float
+        The level.
+    lo, hi : float
+        The band, in continuous-domain (bilinear) frequencies as `SchurSystem.response` takes them
+        (``hi = inf`` allowed).
+
+    Returns
+    -------
+    list of tuple
+        ``(a, b, w, g)`` for each interval ``(a, b)`` with ``sigma_max > gamma`` inside, ``g`` the
+        gain at its test point ``w``; empty when ``sigma_max <= gamma`` on the whole band.
+
+    Notes
+    -----
+    The imaginary-axis eigenvalues of the Hamiltonian at level ``gamma`` (Zhou, Doyle & Glover 1996,
+    Lemma 4.7; Bruinsma & Steinbuch 1990) are the frequencies where some singular value equals
+    ``gamma``. Between consecutive ones inside the band (the band's ends included as interval ends)
+    ``sigma_max - gamma`` keeps its sign, so one gain per interval decides it.
+    """
+    try:
+        w_cross = _crossings(sys.continuous, gamma)
+    except np.linalg.LinAlgError:  # gamma is a singular value of the feedthrough: the band is not decided
+        w_cross = np.array([])
+        ends = np.array([lo, hi])
+    else:
+        ends = np.concatenate([[lo], w_cross[(w_cross > lo) & (w_cross < hi)], [hi]])
+    a, b = ends[:-1], ends[1:]
+    keep = b > a
+    a, b = a[keep], b[keep]
+    w = np.where(np.isfinite(b), 0.5 * (a + b), np.maximum(2.0 * a, 1.0))
+    g = sys.gain(w)
+    return [(float(a[k]), float(b[k]), float(w[k]), float(g[k])) for k in np.nonzero(g > gamma)[0]]
+
+
+def band_hinf_norm(sys: SchurSystem, lo: float, hi: float, *, tol: float = HINF_TOL) -> HinfNorm:
+    """``sup sigma_max(G(jw))`` over the band ``lo <= w <= hi`` (continuous-domain frequencies),
+    certified as in `hinf_norm`: ``value <= sup <= value (1 + 2 tol)``.
+
+    The band-limited Bruinsma-Steinbuch iteration: the gain at the band's ends and at a log grid
+    inside it is a first value; `bands_above` at ``(1 + 2 tol) value`` either certifies it or
+    returns intervals whose test gains raise it. The frequency is returned in rad/s.
+    """
+    inner = start_frequencies(sys.form.continuous_poles)
+    inner = inner[(inner > lo) & (inner < hi)]
+    if lo > 0 and np.isfinite(hi):
+        inner = np.concatenate([inner, np.geomspace(lo, hi, 17)])
+    w = np.concatenate([[lo], inner, [hi]])
+    g = sys.gain(w)
+    k = int(np.argmax(g))
+    lb, w_peak = float(g[k]), float(w[k])
+    for _ in range(100):
+        above = bands_above(sys, (1.0 + 2.0 * tol) * lb, lo, hi)
+        if not above:
+            break
+        _, _, w_peak, lb = max(above, key=lambda x: x[3])
+    return HinfNorm(lb, to_rad_s(sys.form, w_peak))
 
 
 def _norm2(M: np.ndarray) -> float:
@@ -505,7 +579,7 @@ def _norm2(M: np.ndarray) -> float:
     return float(np.linalg.norm(M)) if min(M.shape) == 1 else float(np.linalg.norm(M, 2))
 
 
-def _start_frequencies(poles: np.ndarray) -> np.ndarray:
+def start_frequencies(poles: np.ndarray) -> np.ndarray:
     """Sorted start frequencies: 0, each pole's modulus and imaginary part and a 40-point log grid
     two decades beyond them, merged where closer than 1e-6 relative, plus the geometric midpoint of
     each neighbouring pair (a peak between two resonances, e.g. above a band of modes, is then

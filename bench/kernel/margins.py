@@ -4,11 +4,19 @@ Conventions (python-control's): the loop broken at the plant input is ``L = -K P
 negative feedback, ``S = (I + L)^-1``. The disk margin for skew ``sigma`` is
 ``alpha = 1 / ||S + (sigma - 1)/2 I||_inf`` (``sigma = 0``: symmetric, ``||S - I/2||``), the
 seed's ``m_d = (2 + alpha) / (2 - alpha)`` and the disk phase margin ``2 atan(alpha / 2)``.
-Norms are exact (`bench.kernel.lti.hinf_norm_of`): the norm ``g`` comes with the certificate
-``g <= ||S + (sigma-1)/2 I||_inf <= g (1 + 2 tol)``, ``tol = 1e-10``, so a reported ``alpha = 1/g``
-never exceeds the true one, nor any gridded value, by more than ``2e-10`` relative. Every
-computation on one closed loop shares one Schur form of its state matrix
+Every computation on one closed loop shares one Schur form of its state matrix
 (`bench.kernel.lti.SchurSystem`).
+
+Tolerances, one constant each:
+
+- SISO (and loop-at-a-time) disk margin: the norm ``g`` comes with the certificate
+  ``g <= ||S + (sigma-1)/2||_inf <= g (1 + 2 HINF_TOL)`` (`bench.kernel.lti.HINF_TOL` = 1e-10), so
+  ``alpha = 1/g`` is at or above the true margin by at most `DISK_MARGIN_TOL` = 2e-10 relative;
+- multiloop disk margin (all channels at once): ``alpha_low <= alpha* <= alpha_high``, with
+  ``alpha_low`` certified on the whole frequency axis and the branch and bound stopped at the
+  relative tolerance `MULTILOOP_TOL` = 1e-7 (`multiloop_disk_margin`);
+- classical margins: crossings are accepted where ``|Im L| <= PHASE_CROSSING_TOL max(1, |L|)``
+  (1e-6) and ``| |L| - 1 | < GAIN_CROSSING_TOL`` (1e-5).
 """
 
 from __future__ import annotations
@@ -22,12 +30,39 @@ import scipy.linalg
 import scipy.optimize
 
 from bench.kernel.lti import (
+    HINF_TOL,
     SchurForm,
     SchurSystem,
+    band_hinf_norm,
+    bands_above,
     eigenvalues,
     hinf_norm_of,
     schur_system,
+    start_frequencies,
+    to_rad_s,
 )
+from bench.kernel.mu import mu_lower, mu_upper
+
+#: A SISO disk margin ``alpha = 1/g`` is certified by `bench.kernel.lti.hinf_norm_of`:
+#: ``g <= ||S + (sigma-1)/2||_inf <= g (1 + 2 HINF_TOL)``, so ``alpha`` is at or above the true margin
+#: and never above it (nor above any gridded value) by more than this relative amount.
+DISK_MARGIN_TOL = 2.0 * HINF_TOL
+#: Relative tolerance of the multiloop branch and bound: ``alpha_low = 1 / ((1 + MULTILOOP_TOL) mu_best)``
+#: with ``mu_best`` the largest per-frequency D-scaled bound found, certified on the whole axis.
+MULTILOOP_TOL = 1e-7
+#: A candidate phase crossover is accepted where ``|Im L| <= PHASE_CROSSING_TOL max(1, |L|)``.
+PHASE_CROSSING_TOL = 1e-6
+#: A candidate gain crossover is accepted where ``| |L| - 1 | < GAIN_CROSSING_TOL``.
+GAIN_CROSSING_TOL = 1e-5
+# Peaks of the gridded upper bound maximised in frequency before the branch and bound.
+_REFINE_PEAKS = 3
+# Refined peaks at which the lower bound of mu is computed.
+_LOWER_BOUND_PEAKS = 3
+# Relative frequency overlap of neighbouring bands of the certificate (see `_MuSearch.certify`).
+_OVERLAP = 1e-6
+# Hamiltonian level tests of the branch and bound: this many plus this many per channel.
+_MAX_TESTS_BASE = 40
+_MAX_TESTS_PER_CHANNEL = 10
 
 
 @dataclass(frozen=True)
@@ -128,45 +163,267 @@ def sensitivity_margin(S: SchurSystem, skew: float = 0.0) -> DiskMargin:
                       frequency=float(norm.frequency))
 
 
-def multiloop_disk_margin(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float | None,
-                          skew: float = 0.0) -> DiskMargin:
-    """All-channels-at-once disk margin, certified from below by constant diagonal scaling.
+@dataclass(frozen=True)
+class ScalingBand:
+    """One band of the multiloop certificate: on ``low <= w <= high`` (rad/s) the constant scaling
+    ``D = diag(scaling)`` keeps ``sigma_max(D (S + (sigma-1)/2 I) D^-1)`` at or below the certified level."""
 
-    ``alpha = 1 / min_d ||diag(d) (S + (sigma-1)/2 I) diag(d)^-1||_inf`` over positive ``d``. The
-    scaled norm upper-bounds the structured singular value for independent complex perturbations of
-    every channel, so this ``alpha`` is a guaranteed lower bound on the multiloop disk margin (and
-    at least the unstructured ``1/||S + (sigma-1)/2 I||``).
+    low: float
+    high: float
+    scaling: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class MultiloopDiskMargin:
+    """The all-channels-at-once disk margin ``alpha*``, bracketed: ``alpha_low <= alpha* <= alpha_high``.
+
+    Attributes
+    ----------
+    alpha_low : float
+        Certified lower bound: ``1 / gamma`` with ``gamma`` a certified upper bound on
+        ``sup_w mu(S + (sigma-1)/2 I)`` over the whole frequency axis (`bands`).
+    alpha_high : float
+        Upper bound: ``1 / rho(Q M)`` for a diagonal unitary ``Q`` at ``frequency_high``, the size of a
+        destabilising diagonal complex perturbation of the disk's kind.
+    skew : float
+        Disk skew sigma.
+    frequency : float
+        Frequency (rad/s) of the largest D-scaled upper bound of ``mu`` found.
+    frequency_high : float
+        Frequency (rad/s) of the destabilising perturbation.
+    bands : tuple of ScalingBand
+        The certificate: bands covering ``[0, pi/dt]`` (or ``[0, inf]``), each with its scaling.
+    perturbation : tuple of complex
+        The destabilising ``Delta = diag(perturbation)`` at ``frequency_high``: ``I - M Delta`` is
+        singular there for ``M = S + (sigma-1)/2 I``, and every ``|Delta_i| = alpha_high``.
+
+    The disk quantities (`m_d`, `gain_range`, `phase_margin_deg`) are those of ``alpha_low``, the
+    guaranteed one; `alpha` is ``alpha_low``.
+    """
+
+    alpha_low: float
+    alpha_high: float
+    skew: float = 0.0
+    frequency: float = float("nan")
+    frequency_high: float = float("nan")
+    bands: tuple[ScalingBand, ...] = ()
+    perturbation: tuple[complex, ...] = ()
+
+    @property
+    def alpha(self) -> float:
+        """The certified lower bound ``alpha_low``."""
+        return self.alpha_low
+
+    @property
+    def m_d(self) -> float:
+        """``(2 + alpha_low)/(2 - alpha_low)`` for the symmetric disk (see `disk_gain_range`)."""
+        return disk_gain_range(self.alpha_low, self.skew)[1]
+
+    @property
+    def gain_range(self) -> tuple[float, float]:
+        """Simultaneous independent gain variations of every channel tolerated by the disk ``alpha_low``."""
+        return disk_gain_range(self.alpha_low, self.skew)
+
+    @property
+    def phase_margin_deg(self) -> float:
+        """Simultaneous independent phase variations (degrees) tolerated by the disk ``alpha_low``."""
+        return disk_phase_margin_deg(self.alpha_low, self.skew)
+
+
+def multiloop_disk_margin(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float | None,
+                          skew: float = 0.0) -> MultiloopDiskMargin:
+    """All-channels-at-once disk margin of a stable sensitivity ``S``, as certified bounds.
+
+    Parameters
+    ----------
+    A, B, C, D : numpy.ndarray
+        Realisation of the (square) sensitivity ``S`` at the loop-breaking point; ``A`` stable.
+    dt : float, optional
+        Sample time; ``None`` for continuous time.
+    skew : float
+        Disk skew sigma (0: symmetric).
+
+    Returns
+    -------
+    MultiloopDiskMargin
+        ``alpha_low <= alpha* <= alpha_high`` for ``alpha* = 1 / sup_w mu(S + (sigma-1)/2 I)``, ``mu``
+        for one independent complex scalar per channel (Seiler, Packard & Gahinet, 'An introduction to
+        disk margins', IEEE CSM 2020, Sec. 'Multiple-input, multiple-output systems'): the margin
+        MATLAB's ``diskmargin`` reports as ``LowerBound`` / ``UpperBound``.
+
+    Notes
+    -----
+    ``alpha_low`` comes from frequency-dependent D-scaling certified over the whole axis:
+
+    1. on the grid of `bench.kernel.lti.start_frequencies` (and ``w = inf``) the D-scaled upper bound
+       of ``mu`` (`bench.kernel.mu.mu_upper`); its best peaks maximised in frequency (bounded Brent);
+    2. branch and bound over bands: a band holds one scaling ``D_k``, and `bench.kernel.lti.bands_above`
+       decides exactly where ``sigma_max(D_k M D_k^-1)`` exceeds ``gamma = (1 + MULTILOOP_TOL) mu_best``
+       (``mu_best`` the largest per-frequency bound found); each such interval becomes a band with the
+       scaling of its most critical frequency, and a frequency whose own bound exceeds ``mu_best``
+       raises it. When every band passes, ``alpha_low = 1 / gamma``.
+
+    ``alpha_high = 1 / max mu_lower`` over the refined peaks (`bench.kernel.mu.mu_lower`). For two and
+    three channels ``mu`` equals its D-scaled bound, so ``alpha_low`` is exact to ``MULTILOOP_TOL``
+    (plus the optimiser's accuracy at the peak); from four channels on the gap can be real.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> S = np.diag([0.5, 0.25])  # static and diagonal: mu(S - I/2) = max |S_ii - 1/2| = 1/4
+    >>> r = multiloop_disk_margin(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), S, None)
+    >>> round(r.alpha_low, 6), round(r.alpha_high, 6)
+    (4.0, 4.0)
     """
     return multiloop_margin(schur_system(SchurForm(A, dt), B, C, D), skew)
 
 
-def multiloop_margin(S: SchurSystem, skew: float = 0.0, base: DiskMargin | None = None) -> DiskMargin:
-    """`multiloop_disk_margin` of a sensitivity held as a `SchurSystem` (every scaling shares its
-    Schur form); ``base`` is its unstructured `sensitivity_margin` when already known."""
+def multiloop_margin(S: SchurSystem, skew: float = 0.0, *, tol: float | None = None,
+                     max_tests: int | None = None) -> MultiloopDiskMargin:
+    """`multiloop_disk_margin` of a sensitivity held as a `SchurSystem` (every scaling shares its Schur form).
+
+    ``tol`` (default `MULTILOOP_TOL`) is the branch and bound's relative tolerance; ``max_tests``
+    (default ``_MAX_TESTS_BASE + _MAX_TESTS_PER_CHANNEL m``) caps its Hamiltonian level tests, after
+    which each band still open is certified by its exact band-limited norm
+    (`bench.kernel.lti.band_hinf_norm`) instead, so the result stays certified, only less tight.
+    """
     m = S.D.shape[0]
-    base = base if base is not None else sensitivity_margin(S, skew)
+    tol = MULTILOOP_TOL if tol is None else tol
+    max_tests = _MAX_TESTS_BASE + _MAX_TESTS_PER_CHANNEL * m if max_tests is None else max_tests
+    M = S.with_feedthrough(S.D + 0.5 * (skew - 1.0) * np.eye(m))
     if m == 1:
-        return base
-    shifted = S.with_feedthrough(S.D + 0.5 * (skew - 1.0) * np.eye(m))
+        one = sensitivity_margin(S, skew)
+        G = M.response([one.frequency * S.dt if S.dt is not None else one.frequency])[0, 0, 0]
+        return MultiloopDiskMargin(one.alpha, one.alpha, skew, one.frequency, one.frequency,
+                                   (ScalingBand(0.0, _top(S), (1.0,)),), (complex(1.0 / G) if G else 0j,))
+    search = _MuSearch(M)
+    gamma, bands = search.certify(tol, max_tests)
+    w_top, lb, delta = search.lower_bound()
+    top = _top(S)
+    out = tuple(ScalingBand(to_rad_s(S.form, lo), to_rad_s(S.form, hi) if np.isfinite(hi) else top,
+                            tuple(float(x) for x in np.exp(L))) for lo, hi, L in sorted(bands, key=lambda b: b[0]))
+    return MultiloopDiskMargin(_inverse(gamma), _inverse(lb), skew, to_rad_s(S.form, search.w_best),
+                               to_rad_s(S.form, w_top), out, tuple(complex(x) for x in delta))
 
-    def scaled(logd: np.ndarray) -> float:
-        return hinf_norm_of(shifted.scaled(np.exp(np.concatenate([[0.0], logd]))), tol=1e-8).value
 
-    # sigma_max(e^L M e^-L) is convex in the log-scaling L (Safonov 1982), and so is its sup over
-    # frequency: one dimension -> bounded Brent, more -> Nelder-Mead, both from d = 1.
-    if m == 2:
-        res = scipy.optimize.minimize_scalar(lambda t: scaled(np.array([t])), bounds=(-12.0, 12.0),
-                                             method="bounded", options={"xatol": 1e-7})
-        x_best, f_best = np.array([res.x]), float(res.fun)
-    else:
-        res = scipy.optimize.minimize(scaled, np.zeros(m - 1), method="Nelder-Mead",
-                                      options={"xatol": 1e-6, "fatol": 1e-10, "maxiter": 400 * m})
-        x_best, f_best = res.x, float(res.fun)
-    if f_best >= 1.0 / base.alpha:
-        return base
-    # Re-certify the optimum with the tight tolerance so the bound is exact for that scaling.
-    norm = hinf_norm_of(shifted.scaled(np.exp(np.concatenate([[0.0], x_best]))))
-    return DiskMargin(alpha=1.0 / norm.value, skew=skew, frequency=norm.frequency)
+def _inverse(x: float) -> float:
+    return 1.0 / x if x > 0 else np.inf
+
+
+def _top(S: SchurSystem) -> float:
+    """The top of the frequency axis in rad/s: ``pi / dt``, or ``inf``."""
+    return float(np.pi / S.dt) if S.dt is not None else np.inf
+
+
+class _MuSearch:
+    """The state of one multiloop search on ``M = S + (sigma-1)/2 I``: the per-frequency upper bounds
+    computed so far and the best of them (continuous-domain frequencies)."""
+
+    def __init__(self, M: SchurSystem) -> None:
+        self.M = M
+        w = np.append(start_frequencies(M.form.continuous_poles), np.inf)
+        G = M.response(w)
+        ub, L = mu_upper(G)
+        self.w, self.ub, self.L = w, ub, L
+        self.peaks: list[tuple[float, float, np.ndarray]] = []  # (w, ub, L) of refined maxima
+        for k in _local_maxima(ub)[:_REFINE_PEAKS]:
+            lo, hi = w[max(k - 1, 0)], w[min(k + 1, w.size - 1)]
+            self.peaks.append(self._maximise(lo, hi, w[k], L[k]))
+        self.w_best, self.best, self.L_best = max(self.peaks, key=lambda p: p[1])
+
+    def point(self, w: float, L0: np.ndarray) -> tuple[float, np.ndarray]:
+        """The accurate D-scaled bound at one frequency, and its scaling."""
+        ub, L = mu_upper(self.M.response([w]), L0[None], accurate=True)
+        return float(ub[0]), L[0]
+
+    def _maximise(self, lo: float, hi: float, w0: float, L0: np.ndarray) -> tuple[float, float, np.ndarray]:
+        """Bounded Brent maximisation of the per-frequency bound on ``[lo, hi]`` (log frequency where
+        ``lo > 0``), from ``w0``; returns the best ``(w, ub, L)`` seen, ``w0``'s included."""
+        best = (w0, *self.point(w0, L0))
+        if not (np.isfinite(hi) and hi > lo):
+            return best
+        seen = [best]
+
+        def neg(t: float) -> float:
+            w = float(np.exp(t)) if lo > 0 else float(t)
+            seen.append((w, *self.point(w, best[2])))
+            return -seen[-1][1]
+
+        if lo > 0:
+            scipy.optimize.minimize_scalar(neg, bounds=(np.log(lo), np.log(hi)), method="bounded",
+                                           options={"xatol": 1e-9})
+        else:
+            scipy.optimize.minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-9 * hi})
+        return max(seen, key=lambda p: p[1])
+
+    def critical(self, a: float, b: float, w_test: float) -> tuple[float, np.ndarray]:
+        """The most critical known frequency in ``(a, b)`` (largest grid or refined bound; the test point
+        ``w_test`` where none is known) and its accurate scaling. A bound above the best so far starts a
+        maximisation on ``[a, b]`` and raises the best."""
+        inside = np.nonzero((self.w > a) & (self.w < b))[0]
+        cands = [(self.w[k], self.ub[k], self.L[k]) for k in inside]
+        cands += [p for p in self.peaks if a < p[0] < b]
+        if cands:
+            w0, _, L0 = max(cands, key=lambda p: p[1])
+        else:
+            w0, L0 = w_test, self.L_best
+        ub, L = self.point(w0, L0)
+        if ub > self.best:
+            peak = self._maximise(a, b, w0, L)
+            self.peaks.append(peak)
+            if peak[1] > self.best:
+                self.w_best, self.best, self.L_best = peak
+            w0, ub, L = peak
+        return w0, L
+
+    def certify(self, tol: float, max_tests: int) -> tuple[float, list[tuple[float, float, np.ndarray]]]:
+        """Branch and bound over bands of constant scaling; returns the certified level and the bands."""
+        queue: list[tuple[float, float, np.ndarray]] = [(0.0, np.inf, self.L_best)]
+        bands: list[tuple[float, float, np.ndarray]] = []
+        tests, extra = 0, 0.0
+        while queue:
+            lo, hi, L = queue.pop()
+            scaled = self.M.scaled(np.exp(L))
+            if tests >= max_tests:
+                extra = max(extra, band_hinf_norm(scaled, lo, hi).value * (1.0 + 2.0 * HINF_TOL))
+                bands.append((lo, hi, L))
+                continue
+            tests += 1
+            above = bands_above(scaled, self.best * (1.0 + tol), lo, hi)
+            # A crossing frequency is exact only to rounding, so the passing pieces stop _OVERLAP short of
+            # it and the failing intervals, each given a new scaling, reach 2 _OVERLAP beyond it: the
+            # bands overlap where the old scaling is still clearly below the level.
+            edges = [lo] + [x for a, b, _, _ in above for x in (a, b)] + [hi]
+            for i in range(0, len(edges), 2):
+                left = edges[i] * (1.0 + _OVERLAP) if i > 0 else edges[i]
+                right = edges[i + 1] * (1.0 - _OVERLAP) if i + 2 < len(edges) else edges[i + 1]
+                if right > left:
+                    bands.append((left, right, L))
+            for a, b, w_test, _ in above:
+                _, L_new = self.critical(a, b, w_test)
+                queue.append((a * (1.0 - 2.0 * _OVERLAP), b * (1.0 + 2.0 * _OVERLAP), L_new))
+        return max(self.best * (1.0 + tol), extra), bands
+
+    def lower_bound(self) -> tuple[float, float, np.ndarray]:
+        """``(w, mu_lower, Delta)``: the largest lower bound of ``mu`` at the refined peaks, and the
+        destabilising ``Delta = Q / lambda`` (``lambda`` the largest eigenvalue of ``Q M``)."""
+        best_w, best, delta = self.w_best, 0.0, np.zeros(self.M.D.shape[0], dtype=complex)
+        for w, _, L in sorted(self.peaks, key=lambda p: -p[1])[:_LOWER_BOUND_PEAKS]:
+            G = self.M.response([w])[0]
+            value, q = mu_lower(G, L)
+            if value > best:
+                eig = np.linalg.eigvals(q[:, None] * G)
+                best_w, best, delta = w, value, q / eig[np.argmax(np.abs(eig))]
+        return best_w, best, delta
+
+
+def _local_maxima(g: np.ndarray) -> np.ndarray:
+    """Indices of the local maxima of a sampled curve, largest first."""
+    if g.size == 1:
+        return np.array([0])
+    inner = (g[1:-1] >= g[:-2]) & (g[1:-1] >= g[2:])
+    peaks = np.nonzero(np.concatenate([[g[0] >= g[1]], inner, [g[-1] >= g[-2]]]))[0]
+    return peaks[np.argsort(g[peaks])[::-1]]
 
 
 @dataclass(frozen=True)
@@ -256,13 +513,13 @@ def classical_margins(S: SchurSystem) -> ClassicalMargins:
 
 
 def _is_phase_crossing(L: np.ndarray) -> np.ndarray:
-    """``L`` finite and real to 1e-6 relative."""
-    return np.isfinite(L) & (np.abs(L.imag) <= 1e-6 * np.maximum(1.0, np.abs(L)))
+    """``L`` finite and real to `PHASE_CROSSING_TOL` relative."""
+    return np.isfinite(L) & (np.abs(L.imag) <= PHASE_CROSSING_TOL * np.maximum(1.0, np.abs(L)))
 
 
 def _is_gain_crossing(L: np.ndarray) -> np.ndarray:
-    """``|L| = 1`` to 1e-5."""
-    return np.isfinite(L) & (np.abs(np.abs(L) - 1.0) < 1e-5)
+    """``|L| = 1`` to `GAIN_CROSSING_TOL`."""
+    return np.isfinite(L) & (np.abs(np.abs(L) - 1.0) < GAIN_CROSSING_TOL)
 
 
 def _crossing_values(S: SchurSystem, w: np.ndarray, is_crossing: Any, part: Any,

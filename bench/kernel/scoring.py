@@ -24,6 +24,7 @@ from bench.kernel.lti import SchurForm, dlyap_schur, schur_system
 from bench.kernel.margins import (
     ClassicalMargins,
     DiskMargin,
+    MultiloopDiskMargin,
     classical_margins,
     multiloop_margin,
     sensitivity_margin,
@@ -47,8 +48,8 @@ class Scores:
         ``cost / J_lqg`` with ``J_lqg`` the problem's optimal (delayed-form) LQG cost.
     alpha, m_d : float
         Symmetric disk margin at the plant input and the seed's ``m_d = (2+alpha)/(2-alpha)``.
-        For several inputs: all channels varying at once (certified lower bound, see
-        `bench.kernel.margins.multiloop_disk_margin`).
+        For several inputs: all channels varying at once, the certified lower bound
+        ``alpha_multiloop_low`` (see `bench.kernel.margins.multiloop_disk_margin`).
     disk_gain_low, disk_gain_high, disk_phase_margin_deg : float
         What that disk guarantees.
     alpha_loop : tuple of float
@@ -59,6 +60,10 @@ class Scores:
         Where those margins occur (rad/s).
     disk_margin_freq : float
         Frequency (rad/s) of the worst disk perturbation.
+    alpha_multiloop_low, alpha_multiloop_high : float
+        The all-channels-at-once disk margin bracketed: certified lower bound (``= alpha``) and the
+        size of a destabilising diagonal perturbation found (`bench.kernel.margins.MultiloopDiskMargin`);
+        both ``alpha`` for one input, 0 for an unstable loop, ``nan`` in rows stored before they existed.
     cost_mc, cost_mc_halfwidth : float
         Monte Carlo cost estimate and its 95% half-width, when requested.
     """
@@ -80,6 +85,8 @@ class Scores:
     gain_margin_high_freq: float = math.nan
     phase_margin_freq: float = math.nan
     disk_margin_freq: float = math.nan
+    alpha_multiloop_low: float = math.nan
+    alpha_multiloop_high: float = math.nan
     cost_mc: float = math.nan
     cost_mc_halfwidth: float = math.nan
     extra: dict[str, Any] = field(default_factory=dict)
@@ -171,14 +178,16 @@ def _score(problem: "Problem", cl: ClosedLoop, monte_carlo: "MonteCarlo | None")
     if not rho < 1.0:
         return Scores(stable=False, spectral_radius=rho, cost=math.inf, cost_ratio=math.inf, alpha=0.0, m_d=1.0,
                       disk_gain_low=1.0, disk_gain_high=1.0, disk_phase_margin_deg=0.0, alpha_loop=(0.0,) * m,
-                      gain_margin_low=1.0, gain_margin_high=1.0, phase_margin_deg=0.0)
+                      gain_margin_low=1.0, gain_margin_high=1.0, phase_margin_deg=0.0,
+                      alpha_multiloop_low=0.0, alpha_multiloop_high=0.0)
     cost = _cost_of(cl, problem, form)
     _, B, C, D = input_sensitivity(cl)
     S = schur_system(form, B, C, D)
     channels = [S.channel(i) for i in range(m)] if m > 1 else [S]
     loops: list[DiskMargin] = [sensitivity_margin(Si) for Si in channels]
     classical: list[ClassicalMargins] = [classical_margins(Si) for Si in channels]
-    disk = loops[0] if m == 1 else multiloop_margin(S)
+    disk: DiskMargin | MultiloopDiskMargin = loops[0] if m == 1 else multiloop_margin(S)
+    high = disk.alpha_high if isinstance(disk, MultiloopDiskMargin) else disk.alpha
     worst_low = max(classical, key=lambda c: c.gain_low)
     worst_high = min(classical, key=lambda c: c.gain_high)
     worst_pm = min(classical, key=lambda c: c.phase_deg)
@@ -204,6 +213,8 @@ def _score(problem: "Problem", cl: ClosedLoop, monte_carlo: "MonteCarlo | None")
         gain_margin_high_freq=worst_high.freq_gain_high,
         phase_margin_freq=worst_pm.freq_phase,
         disk_margin_freq=disk.frequency,
+        alpha_multiloop_low=disk.alpha,
+        alpha_multiloop_high=high,
         cost_mc=mc,
         cost_mc_halfwidth=hw,
     )
