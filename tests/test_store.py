@@ -15,6 +15,9 @@ from bench.harness.runner import Cell, run_cell
 from bench.harness.store import COLUMNS, Store
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.lqg_solution import lqg_solution
+from bench.report.document import write_report
+from bench.report.export import export_text
+from bench.report.tables import MULTILOOP_HEADER, problem_table, table_headers
 
 
 def _row(**extra):
@@ -134,3 +137,40 @@ def test_rows_by_many_cell_ids(tmp_path):
         wanted = [f"c{i}" for i in range(0, 1200, 2)]  # 600 ids, half of them not stored
         assert {r["cell_id"] for r in store.rows(cell_ids=wanted)} == {f"c{i}" for i in range(0, 620, 2)}
         assert [r["cell_id"] for r in store.rows(cell_ids=["c3", "c5"])] == ["c3", "c5"]
+
+
+def test_multiloop_bounds_are_stored_exported_and_reported_and_old_rows_still_load(tmp_path):
+    # A row of a two-input plant stored before the multiloop bounds existed (only the old score
+    # columns), then a row scored now.
+    path = tmp_path / "old.sqlite"
+    con = sqlite3.connect(path)
+    con.execute("CREATE TABLE results (cell_id TEXT PRIMARY KEY, problem TEXT, method TEXT, method_id TEXT, "
+                "status TEXT, stable INTEGER, alpha REAL, m_d REAL, alpha_loop TEXT)")
+    con.execute("INSERT INTO results VALUES ('old', 'distillation', 'lqg', 'lqg', 'ok', 1, 1.35, 8.4, '[1.6, 1.7]')")
+    con.commit()
+    con.close()
+    p = problems.get("distillation")
+    s = score(p, lqg_solution(p).controller)
+    with Store(path) as store:
+        store.write({"cell_id": "new", "problem": "distillation", "method": "ltr", "method_id": "ltr",
+                     "status": "ok", **s.to_dict()})
+        rows = {r["cell_id"]: r for r in store.rows()}
+    assert math.isnan(rows["old"]["alpha_multiloop_low"]) and math.isnan(rows["old"]["alpha_multiloop_high"])
+    assert rows["new"]["alpha_multiloop_low"] == s.alpha_multiloop_low == s.alpha
+    assert rows["new"]["alpha_multiloop_high"] == s.alpha_multiloop_high >= s.alpha
+    # Export: both keys, null (csv: empty) for the old row.
+    lines = export_text(list(rows.values()), "jsonl").splitlines()
+    assert all('"alpha_multiloop_low"' in x and '"alpha_multiloop_high"' in x for x in lines)
+    assert '"alpha_multiloop_low": null' in [x for x in lines if '"old"' in x][0]
+    header = export_text(list(rows.values()), "csv").splitlines()[0].split(",")
+    assert {"alpha_multiloop_low", "alpha_multiloop_high"} <= set(header)
+    # Report: the column appears for the two-input plant, "—" for the old row, both bounds for the new one.
+    headers = table_headers(list(rows.values()))
+    assert MULTILOOP_HEADER in headers
+    cells = {line[0]: dict(zip(headers, line))[MULTILOOP_HEADER] for line in problem_table(list(rows.values()))}
+    assert cells["lqg"] == "—"
+    assert cells["ltr"] == f"[{s.alpha_multiloop_low:.7g}, {s.alpha_multiloop_high:.7g}]"
+    report = write_report(list(rows.values()), tmp_path / "results.md").read_text(encoding="utf-8")
+    assert MULTILOOP_HEADER in report and "## Results by problem" in report
+    # A one-input plant's table has no such column.
+    assert MULTILOOP_HEADER not in table_headers([{"problem": "doyle", "status": "ok", "alpha_loop": [0.1]}])

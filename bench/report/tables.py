@@ -30,6 +30,8 @@ HEADERS = ("method", "n", "failed", "cost", "cost ratio", "alpha", "m_d", "disk 
            "disk PM (deg)", "gain margins", "PM (deg)", "stable", "synthesis (s)")
 #: The extra column of a problem with estimated delay margins.
 DELAY_HEADER = "delay margin (samples)"
+#: The extra column of a problem with several inputs: the all-channels-at-once disk margin's bounds.
+MULTILOOP_HEADER = "multiloop alpha [low, high]"
 #: What the marks of estimated numbers mean (printed under tables that have any).
 ESTIMATE_NOTE = ("≈: estimated by simulation (for one row, the 95% interval of the cost in brackets); "
                  "≥ / ≤: a bound, where a margin search stopped at its cap; — : not estimated or no margin "
@@ -121,9 +123,25 @@ def _has_delay(rows: Sequence[dict[str, Any]]) -> bool:
                for r in rows)
 
 
+def _has_multiloop(rows: Sequence[dict[str, Any]]) -> bool:
+    """True where any row scores a plant with several inputs (one ``alpha_loop`` per input)."""
+    return any(isinstance(r.get("alpha_loop"), (list, tuple)) and len(r["alpha_loop"]) > 1 for r in rows)
+
+
+def _multiloop_cell(rows: Sequence[dict[str, Any]]) -> str:
+    """``[low, high]`` of the multiloop disk margin (means over ``rows``); ``—`` where not stored
+    (rows written before the bounds existed, estimated rows)."""
+    lo, hi = _mean(rows, "alpha_multiloop_low"), _mean(rows, "alpha_multiloop_high")
+    if math.isnan(lo) and math.isnan(hi):
+        return "—"
+    return f"[{fmt(lo, 7)}, {fmt(hi, 7)}]"
+
+
 def table_headers(rows: Sequence[dict[str, Any]]) -> tuple[str, ...]:
-    """The columns of ``rows``' table: `HEADERS`, plus `DELAY_HEADER` where any row has a delay margin."""
-    return HEADERS + ((DELAY_HEADER,) if _has_delay(rows) else ())
+    """The columns of ``rows``' table: `HEADERS`, plus `MULTILOOP_HEADER` for a plant with several
+    inputs and `DELAY_HEADER` where any row has a delay margin."""
+    return (HEADERS + ((MULTILOOP_HEADER,) if _has_multiloop(rows) else ())
+            + ((DELAY_HEADER,) if _has_delay(rows) else ()))
 
 
 def problem_table(rows: Sequence[dict[str, Any]]) -> list[list[str]]:
@@ -132,6 +150,7 @@ def problem_table(rows: Sequence[dict[str, Any]]) -> list[list[str]]:
     for r in rows:
         groups.setdefault(r.get("method_id") or r["method"], []).append(r)
     delay = _has_delay(rows)
+    multiloop = _has_multiloop(rows)
     body = []
     for mid in sorted(groups, key=lambda m: _group_sort_key(groups[m])):
         group = groups[mid]
@@ -162,6 +181,8 @@ def problem_table(rows: Sequence[dict[str, Any]]) -> list[list[str]]:
                 mean_std(ok, "alpha", 4), mean_std(ok, "m_d"), gain_range,
                 mean_std(ok, "disk_phase_margin_deg", 4), margins, mean_std(ok, "phase_margin_deg", 4),
                 stable, mean_std(group, "synthesis_time", 3)]
+        if multiloop:
+            line.append(_multiloop_cell(ok))
         if delay:
             line.append(_marked(ok, "delay_margin_steps", 4))
         body.append(line)
@@ -240,7 +261,10 @@ def results_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
              "`alpha` at the plant input and `m_d = (2+alpha)/(2-alpha)`; the gain range and phase margin "
              "(deg) that disk guarantees; classical gain margins `[low, high]` and phase margin (deg) of the "
              "worst input loop; stable = stable loops / scored controllers; synthesis wall time. With several "
-             "seeds: mean ± std over the seeds with status ok; n = rows, failed = failed or timed out."]
+             "seeds: mean ± std over the seeds with status ok; n = rows, failed = failed or timed out. For "
+             "plants with several inputs `alpha` is the all-channels-at-once margin's certified lower bound, "
+             "and `multiloop alpha [low, high]` brackets the exact margin (high: a destabilising perturbation "
+             "of that size exists; — where the row was stored before the bounds were)."]
     for problem, prows in by_problem(rows).items():
         title = _problem_title(problem)
         parts += ["", f"### {problem}" + (f" — {title}" if title else ""), ""]
