@@ -8,7 +8,10 @@ Cases, by closed-loop order ``n``:
   search box (stabilising draws only);
 - any other multiple of 4: the spring chain of ``n/4`` masses (`problems.spring_chain`, plant order
   ``n/2``, modal damping 0.02) with its LQG controller (order ``n/2``), first as designed, then with
-  every entry of both gains ``K``, ``L`` perturbed by 1% (stabilising draws only).
+  every entry of both gains ``K``, ``L`` perturbed by 1% (stabilising draws only);
+- ``--problems NAMES``: named problems (e.g. the COMPleib plants with several inputs, where the
+  multiloop disk margin is computed), their LQG controller and 1% perturbations of its gains as for
+  the spring chain; no baseline (python-control has no exact multiloop margin to compare with).
 
 The baseline is what one would write by hand per controller with python-control and scipy:
 ``control.feedback`` and its poles for stability, ``scipy.linalg.solve_discrete_lyapunov`` for the
@@ -18,7 +21,7 @@ exactly. Both run in this process on the same controllers; the script prints the
 cost difference and ``(grid alpha - exact alpha) / exact alpha``, and whether the exact ``alpha``
 is never above the gridded one.
 
-Run: ``python benchmarks/scoring_throughput.py [--orders 4,7,20,100,500,1000] [--count N]
+Run: ``python benchmarks/scoring_throughput.py [--orders 4,7,20,100,500,1000] [--problems NAMES] [--count N]
 [--baseline-max-order N] [--json]``
 """
 
@@ -116,16 +119,36 @@ def chain_case(n_cl: int, count: int, rng: np.random.Generator) -> Case:
     t0 = time.perf_counter()
     p = spring_chain(n_cl // 4)
     t1 = time.perf_counter()
+    return perturbed_lqg_case(f"spring chain, {n_cl // 4} masses", p, count, rng, t1 - t0)
+
+
+def named_case(name: str, count: int, rng: np.random.Generator) -> Case:
+    """A named problem with its LQG controller and 1% perturbations of it."""
+    t0 = time.perf_counter()
+    p = problems.get(name)
+    t1 = time.perf_counter()
+    return perturbed_lqg_case(f"{name}, {p.n_inputs} inputs", p, count, rng, t1 - t0)
+
+
+def perturbed_lqg_case(label: str, p: problems.Problem, count: int, rng: np.random.Generator,
+                       problem_s: float) -> Case:
+    """The LQG controller of ``p`` and copies with every entry of both gains perturbed by 1% (stable only).
+
+    Written for the delayed form with ``D = 0``: a plant with feedthrough gets the loop-shifted law
+    only for the designed controller, so its copies are skipped.
+    """
+    t0 = time.perf_counter()
     sol = lqg_solution(p)
-    t2 = time.perf_counter()
+    t1 = time.perf_counter()
     out = [sol.controller]
-    while len(out) < count:
+    has_d = p.D is not None and np.any(np.asarray(p.D) != 0)
+    while len(out) < count and not has_d:
         K = sol.K * (1 + 0.01 * rng.standard_normal(sol.K.shape))
         L = sol.L * (1 + 0.01 * rng.standard_normal(sol.L.shape))
         ctrl = bench.Controller(AK=p.A - p.B @ K - L @ p.C, BK=L, CK=-K, dt=p.Ts)
         if closed_loop(p, ctrl).spectral_radius() < 1.0:
             out.append(ctrl)
-    return Case(f"spring chain, {n_cl // 4} masses", p, out, t1 - t0, t2 - t1)
+    return Case(label, p, out, problem_s, t1 - t0)
 
 
 def make_case(n_cl: int, count: int, rng: np.random.Generator) -> Case:
@@ -190,15 +213,16 @@ def print_row(row: Row, baseline_max: int) -> None:
     base = (f"baseline {_fmt(row.baseline_s, '.3g')} s | ratio {_fmt(row.ratio, '.1f')}x | "
             f"cost rel. diff {_fmt(row.max_cost_rel_diff, '.1e')} | grid alpha above exact by at most "
             f"{_fmt(row.max_alpha_rel_diff, '.1e')} | exact alpha <= grid alpha: {row.alpha_never_above_grid}"
-            if row.baseline_s is not None else f"baseline skipped (order above --baseline-max-order {baseline_max})")
+            if row.baseline_s is not None else "baseline skipped" + (
+                f" (order above --baseline-max-order {baseline_max})" if row.n_cl > baseline_max else ""))
     print(f"n_cl={row.n_cl:5d} {row.case} ({row.controllers} controllers; problem {row.problem_s:.2f} s, "
           f"LQG {row.lqg_s:.2f} s): bench.score {row.score_s:.3g} s/controller | {base}", flush=True)
 
 
 def _orders(text: str) -> list[int]:
-    """``--orders`` as a list of integers (comma-separated)."""
+    """``--orders`` as a list of integers (comma-separated; empty: none)."""
     try:
-        return [int(x) for x in text.split(",")]
+        return [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
         raise argparse.ArgumentTypeError(f"comma-separated integers, got {text!r}") from None
 
@@ -208,6 +232,8 @@ def main() -> None:
     parser.add_argument("--orders", type=_orders, default=list(DEFAULT_ORDERS),
                         help="comma-separated closed-loop orders: 4 (Doyle), 7 (flexible), multiples of 4 "
                              "(spring chain); default " + ",".join(map(str, DEFAULT_ORDERS)))
+    parser.add_argument("--problems", default="",
+                        help="comma-separated problem names timed after the orders (LQG and perturbed copies)")
     parser.add_argument("--count", type=int, default=None,
                         help="controllers per order (default: 200 for small loops, 2000/n, at least 2)")
     parser.add_argument("--baseline-max-order", type=int, default=1000,
@@ -219,6 +245,12 @@ def main() -> None:
     for n_cl in args.orders:
         case = make_case(n_cl, args.count or default_count(n_cl), rng)
         row = measure(n_cl, case, n_cl <= args.baseline_max_order)
+        rows.append(row)
+        if not args.json:
+            print_row(row, args.baseline_max_order)
+    for name in (x for x in args.problems.split(",") if x.strip()):
+        case = named_case(name.strip(), args.count or 20, rng)
+        row = measure(case.problem.n_states + case.controllers[0].order, case, False)
         rows.append(row)
         if not args.json:
             print_row(row, args.baseline_max_order)

@@ -56,6 +56,8 @@ PHASE_CROSSING_TOL = 1e-6
 GAIN_CROSSING_TOL = 1e-5
 # Peaks of the gridded upper bound maximised in frequency before the branch and bound.
 _REFINE_PEAKS = 3
+# Only peaks at least this fraction of the grid's largest are refined.
+_REFINE_FRACTION = 0.97
 # Refined peaks at which the lower bound of mu is computed.
 _LOWER_BOUND_PEAKS = 3
 # Relative frequency overlap of neighbouring bands of the certificate (see `_MuSearch.certify`).
@@ -326,7 +328,10 @@ class _MuSearch:
         ub, L = mu_upper(G)
         self.w, self.ub, self.L = w, ub, L
         self.peaks: list[tuple[float, float, np.ndarray]] = []  # (w, ub, L) of refined maxima
-        for k in _local_maxima(ub)[:_REFINE_PEAKS]:
+        top = _local_maxima(ub)
+        # Lower peaks cannot set the level; one the grid underrates is found by the branch and bound
+        # (`critical`), which maximises wherever a bound above the best appears.
+        for k in [k for k in top[:_REFINE_PEAKS] if ub[k] >= _REFINE_FRACTION * ub[top[0]]]:
             lo, hi = w[max(k - 1, 0)], w[min(k + 1, w.size - 1)]
             self.peaks.append(self._maximise(lo, hi, w[k], L[k]))
         self.w_best, self.best, self.L_best = max(self.peaks, key=lambda p: p[1])
@@ -351,9 +356,9 @@ class _MuSearch:
 
         if lo > 0:
             scipy.optimize.minimize_scalar(neg, bounds=(np.log(lo), np.log(hi)), method="bounded",
-                                           options={"xatol": 1e-9})
+                                           options={"xatol": 1e-7})
         else:
-            scipy.optimize.minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-9 * hi})
+            scipy.optimize.minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-7 * hi})
         return max(seen, key=lambda p: p[1])
 
     def critical(self, a: float, b: float, w_test: float) -> tuple[float, np.ndarray]:
