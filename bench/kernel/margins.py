@@ -271,11 +271,13 @@ def multiloop_disk_margin(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.nda
 
     Examples
     --------
+    Two decoupled loops ``S_i = (s + a_i)/(s + 2 a_i)``: ``|S_i(jw) - 1/2| = w / (2 |jw + 2 a_i|)`` rises
+    to 1/2, and ``mu`` of a diagonal matrix is its largest entry's modulus, so ``alpha* = 2``.
+
     >>> import numpy as np
-    >>> S = np.diag([0.5, 0.25])  # static and diagonal: mu(S - I/2) = max |S_ii - 1/2| = 1/4
-    >>> r = multiloop_disk_margin(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), S, None)
-    >>> round(r.alpha_low, 6), round(r.alpha_high, 6)
-    (4.0, 4.0)
+    >>> r = multiloop_disk_margin(np.diag([-2.0, -4.0]), np.eye(2), np.diag([-1.0, -2.0]), np.eye(2), None)
+    >>> round(r.alpha_low, 6), round(r.alpha_high, 6), r.alpha_low <= r.alpha_high
+    (2.0, 2.0, True)
     """
     return multiloop_margin(schur_system(SchurForm(A, dt), B, C, D), skew)
 
