@@ -33,7 +33,7 @@ from bench.kernel.simulate import simulate_cost
 
 #: Version of the scores `score` computes, stored with every row (``scorer_version``). Raised whenever
 #: a stored score would come out differently; ``python -m bench rescore`` brings stored rows up to it.
-SCORER_VERSION = 1
+SCORER_VERSION = 2
 
 
 @dataclass(frozen=True)
