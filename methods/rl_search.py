@@ -108,7 +108,7 @@ class RlSearch(ModelFreeMethod):
         "step_rule": Param("backtracking", "fixed step, or backtracking (accept if lower)",
                            choices=_RULES),
         "n_pert": Param(10, "perturbed plants per evaluation (quadrature, support: points per channel)", low=1),
-        "perturbation": Param("episode", "model of Delta (docs/rl-search.md)",
+        "perturbation": Param("episode", "model of Delta (rl-search.md)",
                               choices=_PERTURBATIONS),
         "order": Param(0, "controller order (0: full order n if n <= 10, else 4)", low=0),
         "parametrisation": Param("auto", "form (auto by size)",
