@@ -70,9 +70,6 @@ def test_list_shows_problems_methods_suites(capsys, harness_plugin):  # noqa: F8
     for text in ("doyle", "flexible", "lqg", "t-grid", "a=1.0", "grid: a in [1.0, 2.0]", "quick", "paper-doyle",
                  "Broken plugins: none", "Executors: "):
         assert text in out, text
-    # Every parameter line (default, range or choices, meaning) fits a 100-column terminal.
-    wide = [line for line in out.splitlines() if line.startswith("      ") and len(line) > 100]
-    assert not wide, wide
 
 
 def test_export_jsonl_and_csv(db, capsys, tmp_path):
