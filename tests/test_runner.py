@@ -266,8 +266,14 @@ def test_paper_suite_plan():
         return
     cells = runner.plan(paper.entries, suite="paper")
     rl = [c for c in cells if c.method == "rl-search"]
-    assert len([c for c in rl if c.problem == "doyle"]) == 5 * 20
-    assert len([c for c in rl if c.problem == "flexible"]) == 5 * 25
+    sampled = [c for c in rl if c.params["perturbation"] == "episode"]
+    support = [c for c in rl if c.params["perturbation"] == "support"]
+    assert len([c for c in sampled if c.problem == "doyle"]) == 5 * 20
+    assert len([c for c in sampled if c.problem == "flexible"]) == 5 * 25
+    # the knob's own optimum beside the sampled search: every level, seeds 0-4
+    assert sorted((c.problem, c.params["b"], c.seed) for c in support) == sorted(
+        (p, b, s) for p in ("doyle", "flexible") for b in (0.0, 0.1, 0.2, 0.3, 0.4) for s in range(5))
+    assert len(sampled) + len(support) == len(rl)
     assert {c.params["b"] for c in rl} == {0.0, 0.1, 0.2, 0.3, 0.4}
     assert {c.params["n_init"] for c in rl if c.problem == "doyle"} == {30000}
     assert {c.params["n_steps"] for c in rl if c.problem == "flexible"} == {1000}
