@@ -18,8 +18,8 @@ costs ``N`` screening evaluations, ``n_pert`` for each nominally stabilising dra
 for each of the twice ``N f`` candidates of the final ranking, with the fractions ``f`` measured by the
 gradient rows themselves (``info``). Without ``plan`` the script reads the results and prints, per
 problem and level: median oracle evaluations, trials stable over the whole support, median and best
-``cost_expected / J_LQG`` of those, and which search wins (the lowest median over trials, a trial
-unstable on the support counting as infinite).
+``cost_expected / J_LQG`` of those, and which search wins (the lower median over trials, a trial
+unstable on the support counting as infinite; neither when both medians are infinite).
 
 Run: ``python benchmarks/knob_search.py --db lqgbench.sqlite plan`` (then the printed commands), and
 ``python benchmarks/knob_search.py --db lqgbench.sqlite [--problems doyle,flexible]``.
@@ -105,7 +105,7 @@ def compare(groups: dict, problems: list[str] | None) -> None:
     for (problem, b), kinds in sorted(groups.items()):
         if problems and problem not in problems:
             continue
-        medians = {}
+        medians, shares = {}, {}
         for kind in ("gradient", "random", "support"):
             rows = kinds.get(kind, [])
             if not rows:
@@ -114,13 +114,18 @@ def compare(groups: dict, problems: list[str] | None) -> None:
             finite = [v for v in values if math.isfinite(v)]
             evals = [r["oracle_evaluations"] for r in rows if r.get("oracle_evaluations")]
             medians[kind] = statistics.median(values)
+            shares[kind] = len(finite) / len(rows)
             print(f"{problem:<9} {b:<4g} {kind:<9} {len(rows):>6}  {statistics.median(evals) if evals else 0:>12.3g}"
                   f"  {len(finite):>6}/{len(rows):<7}  {medians[kind]:>14.5g}  "
                   f"{min(finite) if finite else math.inf:>12.5g}")
-        contest = {k: v for k, v in medians.items() if k in ("gradient", "random")}
-        if len(contest) == 2:
-            winner = min(contest, key=contest.get) if contest["gradient"] != contest["random"] else "tie"
-            print(f"{'':<15}at equal evaluations, {winner} wins on the knob's objective")
+        if "gradient" in medians and "random" in medians:
+            g, r = medians["gradient"], medians["random"]
+            if math.isinf(g) and math.isinf(r):
+                verdict = (f"neither: most trials of both are unstable on the support (stable: gradient "
+                           f"{shares['gradient']:.0%}, random {shares['random']:.0%})")
+            else:
+                verdict = f"{'gradient' if g < r else 'random'} wins on the knob's objective (median)"
+            print(f"{'':<15}at equal evaluations, {verdict}")
 
 
 def main() -> None:
