@@ -380,13 +380,13 @@ SUPPORT_COLUMNS = ("support_level", "stable_over_support", "cost_expected", "cos
                    "support_tolerance")
 
 
-def support_columns(problem: Any, controller: Controller, levels: Any) -> dict[str, Any]:
+def support_columns(problem: Any, controller: Controller, levels: Any, nominal: Any = None) -> dict[str, Any]:
     """``support_level`` (one ``b_i`` per input), ``stable_over_support``, ``cost_expected``, ``cost_worst``,
     ``support_certificate`` and ``support_tolerance`` of `bench.kernel.support.support_scores`; all None
-    when ``levels`` is None or zero."""
+    when ``levels`` is None or zero. ``nominal``: the controller's `Scores`, when already computed."""
     if levels is None or not np.any(np.asarray(levels, dtype=float)):
         return dict.fromkeys(SUPPORT_COLUMNS)
-    s = support_scores(problem, controller, tuple(np.atleast_1d(np.asarray(levels, dtype=float)).tolist()))
+    s = support_scores(problem, controller, tuple(np.atleast_1d(np.asarray(levels, dtype=float)).tolist()), nominal)
     return {"support_level": list(s.levels), "stable_over_support": s.stable, "cost_expected": s.cost_expected,
             "cost_worst": s.cost_worst, "support_certificate": s.certificate, "support_tolerance": s.tolerance}
 
@@ -511,7 +511,7 @@ def score_columns(problem: Any, controller: Controller, support_levels: Any = No
     t1 = time.perf_counter()
     try:
         scores = score(problem, controller)
-        support = support_columns(problem, controller, support_levels)
+        support = support_columns(problem, controller, support_levels, scores)
     except Exception as exc:  # noqa: BLE001
         return {"status": "failed", "error": f"scoring failed: {format_error(exc)}",
                 "score_time": time.perf_counter() - t1, "scorer_version": SCORER_VERSION}

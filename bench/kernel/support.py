@@ -40,7 +40,13 @@ import scipy.optimize
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError
 from bench.kernel.margins import multiloop_disk_margin
-from bench.kernel.scoring import exact_cost, input_sensitivity, perturbed_loop, score
+from bench.kernel.scoring import (
+    Scores,
+    exact_cost,
+    input_sensitivity,
+    perturbed_loop,
+    score,
+)
 
 #: Relative tolerance of ``cost_expected`` (quadrature error estimate, or agreement of successive rules).
 RTOL = 1e-6
@@ -83,8 +89,8 @@ class SupportScores:
     evaluations: int
 
 
-def support_scores(problem: "Problem", controller: Controller, levels: float | tuple[float, ...]  # noqa: F821
-                   ) -> SupportScores:
+def support_scores(problem: "Problem", controller: Controller, levels: float | tuple[float, ...],  # noqa: F821
+                   nominal: Scores | None = None) -> SupportScores:
     """Score ``controller`` on ``problem`` over the input-gain box ``prod [1 - b_i, 1 + b_i]``.
 
     Parameters
@@ -93,6 +99,8 @@ def support_scores(problem: "Problem", controller: Controller, levels: float | t
     controller : Controller
     levels : float or tuple of float
         ``b`` (every channel) or one ``b_i`` per input channel, each in ``[0, 1)``.
+    nominal : Scores, optional
+        ``score(problem, controller)`` when already computed (its gain margins and stability are used).
 
     Returns
     -------
@@ -121,8 +129,8 @@ def support_scores(problem: "Problem", controller: Controller, levels: float | t
     if not np.all((b >= 0) & (b < 1)):
         raise InvalidDataError("levels", f"must lie in [0, 1), got {b.tolist()}")
     if m == 1:
-        return _one_input(problem, controller, float(b[0]))
-    return _several_inputs(problem, controller, b)
+        return _one_input(problem, controller, float(b[0]), nominal or score(problem, controller))
+    return _several_inputs(problem, controller, b, nominal)
 
 
 class _Cost:
@@ -136,8 +144,8 @@ class _Cost:
         return exact_cost(self.problem, self.controller, input_gain=np.atleast_1d(gains))
 
 
-def _one_input(problem: "Problem", controller: Controller, b: float) -> SupportScores:  # noqa: F821
-    nominal = score(problem, controller)
+def _one_input(problem: "Problem", controller: Controller, b: float,  # noqa: F821
+               nominal: Scores) -> SupportScores:
     levels = (b,)
     if not nominal.stable:
         return SupportScores(levels, False, "nominal loop unstable", math.inf, math.inf, (1.0,), 0.0, 0)
@@ -171,13 +179,15 @@ def _spectral_radius(problem: "Problem", controller: Controller, gains: np.ndarr
     return float(np.max(np.abs(np.linalg.eigvals(Acl)))) if Acl.size else 0.0
 
 
-def _several_inputs(problem: "Problem", controller: Controller, b: np.ndarray) -> SupportScores:  # noqa: F821
+def _several_inputs(problem: "Problem", controller: Controller, b: np.ndarray,  # noqa: F821
+                    nominal: Scores | None) -> SupportScores:
     levels = tuple(float(x) for x in b)
     m = b.size
-    if _spectral_radius(problem, controller, np.ones(m)) >= 1.0:
+    stable = nominal.stable if nominal is not None else _spectral_radius(problem, controller, np.ones(m)) < 1.0
+    if not stable:
         return SupportScores(levels, False, "nominal loop unstable", math.inf, math.inf, (1.0,) * m, 0.0, 0)
     if not np.any(b):
-        c = exact_cost(problem, controller)
+        c = nominal.cost if nominal is not None else exact_cost(problem, controller)
         return SupportScores(levels, True, "nominal (b = 0)", c, c, (1.0,) * m, 0.0, 0)
     # mu(diag(b) (S_i - I)) < 1 at every frequency: stable for every complex |delta_i| <= b_i.
     A, B, C, D = input_sensitivity(perturbed_loop(problem, controller, None))
