@@ -511,10 +511,13 @@ def score_columns(problem: Any, controller: Controller, support_levels: Any = No
     t1 = time.perf_counter()
     try:
         scores = score(problem, controller)
-        support = support_columns(problem, controller, support_levels, scores)
     except Exception as exc:  # noqa: BLE001
         return {"status": "failed", "error": f"scoring failed: {format_error(exc)}",
                 "score_time": time.perf_counter() - t1, "scorer_version": SCORER_VERSION}
+    try:
+        support = support_columns(problem, controller, support_levels, scores)
+    except Exception as exc:  # noqa: BLE001 - the nominal scores stand; the row says what failed
+        support = {**dict.fromkeys(SUPPORT_COLUMNS), "support_certificate": f"failed: {format_error(exc, frames=0)}"}
     out: dict[str, Any] = {"score_time": time.perf_counter() - t1, **to_jsonable(scores.to_dict()), **support,
                            "estimated": False, "scorer_version": SCORER_VERSION}
     if scores.stable:
