@@ -14,6 +14,7 @@ import problems
 from bench import Controller, score
 from bench.cli import main
 from bench.harness import rescore as rescore_module
+from bench.harness import runner as runner_module
 from bench.harness.rescore import SCORE_FIELDS, rescore
 from bench.harness.runner import SUPPORT_COLUMNS
 from bench.harness.store import TABLE, Store
@@ -166,3 +167,14 @@ def test_support_level_of_a_users_controller(tmp_path, capsys):
 
 def test_score_fields_cover_every_scores_field():
     assert set(Scores.__dataclass_fields__) <= set(SCORE_FIELDS)
+
+
+def test_a_failing_support_score_keeps_the_nominal_scores(monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("quadrature broke")
+
+    monkeypatch.setattr(runner_module, "support_scores", broken)
+    p = problems.get("doyle")
+    out = runner_module.score_columns(p, lqg_solution(p).controller, 0.2)
+    assert out["status"] == "ok" and out["cost"] == score(p, lqg_solution(p).controller).cost
+    assert out["cost_expected"] is None and "quadrature broke" in out["support_certificate"]
