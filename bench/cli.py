@@ -188,7 +188,10 @@ def cmd_rescore(args: argparse.Namespace, argv: Sequence[str]) -> int:
     print(f"rescored {result.rescored} rows with scorer version {SCORER_VERSION} in {args.db}: "
           f"{result.rows_changed} changed (per column: {changed})", file=sys.stderr)
     for reason, n in sorted(result.skipped.items()):
-        print(f"  left as stored: {n} rows, {reason}", file=sys.stderr)
+        print(f"  not rescored: {n} rows, {reason}", file=sys.stderr)
+    if result.references_refreshed:
+        print(f"  of those, {result.references_refreshed} had their problem's LQG reference brought up to date",
+              file=sys.stderr)
     return 0
 
 

@@ -20,7 +20,7 @@ from bench.harness.runner import SUPPORT_COLUMNS
 from bench.harness.store import TABLE, Store
 from bench.harness.submit import controller_row
 from bench.kernel.lqg_solution import lqg_solution
-from bench.kernel.scoring import SCORER_VERSION, Scores
+from bench.kernel.scoring import SCORER_VERSION, Scores, lqg_reference
 
 
 @pytest.fixture
@@ -111,6 +111,18 @@ def test_rescored_values_are_the_scorers(db):
     s = score(p, lqg_solution(p).controller)
     assert row["cost"] == s.cost and row["alpha"] == s.alpha
     assert np.isfinite(row["lqg_cost"]) and row["problem_order"] == p.n_states
+
+
+def test_rows_without_a_controller_get_the_current_reference(db):
+    with Store(db) as store:
+        store.write({"cell_id": "x", "problem": "doyle", "method": "lqg", "method_id": "lqg", "params": {}, "seed": 9,
+                     "status": "failed", "error": "boom", "lqg_cost": 1.0, "lqg_m_d": 1.0})
+        result = rescore(store)
+        (row,) = [r for r in store.rows(problem="doyle") if r["cell_id"] == "x"]
+    ref = lqg_reference(problems.get("doyle"))
+    assert result.references_refreshed == 1 and result.skipped["no controller stored"] == 1
+    assert row["lqg_cost"] == ref.cost and row["lqg_m_d"] == ref.m_d
+    assert row["status"] == "failed" and row["error"] == "boom" and row["controller"] is None
 
 
 def test_rows_that_cannot_be_rescored_are_left_and_counted(db, monkeypatch):

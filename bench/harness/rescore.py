@@ -4,7 +4,8 @@ Every row that holds a controller scored exactly (``estimated`` not True) is sco
 `bench.score` on the problem as registered now; its score columns, ``status``/``error`` (which the
 scores decide), the problem's reference columns, ``score_time`` and ``scorer_version`` are replaced,
 and everything the method produced (controller, synthesis facts, ``info``, provenance, ``command``) is
-kept. Rows are written back in transactions of `CHUNK` rows, so an interrupted rescore leaves every
+kept. Rows without a scored controller keep everything but the problem's reference columns, which are
+brought up to the current scorer too. Rows are written back in transactions of `CHUNK` rows, so an interrupted rescore leaves every
 row either as it was or fully rescored.
 """
 
@@ -49,10 +50,14 @@ class RescoreResult:
     rows_changed : int
         Rescored rows with at least one changed column.
     skipped : Counter
-        Rows left as they were, by reason (no controller, scored by simulation, problem not loadable).
+        Rows not rescored, by reason (no controller, scored by simulation, problem not loadable).
+    references_refreshed : int
+        Of those, rows whose problem reference columns (``lqg_cost``, ``lqg_m_d``, ``problem_order``)
+        were brought up to the current scorer.
     """
 
     rescored: int = 0
+    references_refreshed: int = 0
     changed: Counter = field(default_factory=Counter)
     rows_changed: int = 0
     skipped: Counter = field(default_factory=Counter)
@@ -121,12 +126,6 @@ def rescore(store: Store, *, problems: Iterable[str] | None = None, methods: Ite
     loaded: dict[str, Any] = {}
     pending: list[dict[str, Any]] = []
     for row in store.rows(problem=problems, method=methods):
-        if not row.get("controller"):
-            result.skipped["no controller stored"] += 1
-            continue
-        if row.get("estimated"):
-            result.skipped["scored by simulation (a policy), not by the exact scorer"] += 1
-            continue
         name = row["problem"]
         if name not in loaded:
             try:
@@ -136,6 +135,19 @@ def rescore(store: Store, *, problems: Iterable[str] | None = None, methods: Ite
         problem = loaded[name]
         if isinstance(problem, Exception):
             result.skipped[f"problem {name!r} does not load ({format_error(problem, frames=0)})"] += 1
+            continue
+        unscored = ("no controller stored" if not row.get("controller") else
+                    "scored by simulation (a policy), not by the exact scorer" if row.get("estimated") else None)
+        if unscored is not None:
+            # Nothing to score, but the problem's reference (LQG cost and margin) is the current scorer's.
+            result.skipped[unscored] += 1
+            reference = reference_columns(problem)
+            if any(not _same(row.get(k), v) for k, v in reference.items()):
+                pending.append({**row, **reference})
+                result.references_refreshed += 1
+            if len(pending) >= CHUNK:
+                store.write_many(pending)
+                pending.clear()
             continue
         new = rescored_row(row, problem, support_level)
         diff = [k for k in SCORE_FIELDS if not _same(row.get(k), new.get(k))]
