@@ -17,7 +17,12 @@ import scipy.linalg
 
 from bench.kernel.errors import InvalidProblemError
 from bench.kernel.lti import psd_factor
-from bench.kernel.validation import as_matrix, check_definite
+from bench.kernel.validation import (
+    SAMPLE_TIME,
+    as_matrix,
+    check_definite,
+    positive_number,
+)
 
 # A mode is "on or outside the unit circle" for the PBH tests when |lambda| >= 1 - _UNIT_TOL.
 _UNIT_TOL = 1e-9
@@ -166,12 +171,7 @@ class Problem:
         if np.any(S):
             check_definite(np.block([[W, S], [S.T, V]]), "S", strict=False, error=err,
                            what="the joint noise covariance [[W, S], [S', V]]")
-        try:
-            Ts = float(self.Ts)
-        except (TypeError, ValueError):
-            raise err("Ts", f"must be a number, got {self.Ts!r}") from None
-        if not np.isfinite(Ts) or Ts <= 0:
-            raise err("Ts", f"must be a positive finite sample time, got {self.Ts!r}")
+        Ts = positive_number("Ts", self.Ts, SAMPLE_TIME, error=err)
         for name, value in dict(A=A, B=B, Bw=Bw, C=C, D=D, Q=Q, R=R, W=W, V=V, N=N, S=S, Ts=Ts).items():
             object.__setattr__(self, name, value)
         object.__setattr__(self, "reference", dict(self.reference))

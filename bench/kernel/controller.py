@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from bench.kernel.errors import InvalidControllerError
-from bench.kernel.validation import as_matrix
+from bench.kernel.validation import SAMPLE_TIME, as_matrix, positive_number
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,12 +69,7 @@ class Controller:
             CK = np.zeros((DK.shape[0], 0))
             for arr in (BK, CK):
                 arr.setflags(write=False)
-        try:
-            dt = float(self.dt)
-        except (TypeError, ValueError):
-            raise err("dt", f"must be a positive sample time, got {self.dt!r}") from None
-        if not np.isfinite(dt) or dt <= 0:
-            raise err("dt", f"must be a positive sample time, got {self.dt!r}")
+        dt = positive_number("dt", self.dt, SAMPLE_TIME, error=err)
         for name, value in dict(AK=AK, BK=BK, CK=CK, DK=DK, dt=dt).items():
             object.__setattr__(self, name, value)
 

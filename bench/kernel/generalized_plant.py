@@ -19,7 +19,7 @@ import numpy as np
 
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidControllerError, InvalidDataError
-from bench.kernel.validation import as_matrix
+from bench.kernel.validation import SAMPLE_TIME, as_matrix, positive_number
 
 #: ``I - D22 DK`` counts as singular (an ill-posed loop) above this condition number.
 _ILL_POSED_COND = 1e12
@@ -82,12 +82,7 @@ class GeneralizedPlant:
         D12 = _block(self.D12, "D12", (nz, "C1"), (nu, "B2"))
         D21 = _block(self.D21, "D21", (ny, "C2"), (nw, "B1"))
         D22 = _block(np.zeros((ny, nu)) if self.D22 is None else self.D22, "D22", (ny, "C2"), (nu, "B2"))
-        try:
-            dt = float(self.dt)
-        except (TypeError, ValueError):
-            raise InvalidDataError("dt", f"must be a positive sample time, got {self.dt!r}") from None
-        if not math.isfinite(dt) or dt <= 0:
-            raise InvalidDataError("dt", f"must be a positive finite sample time, got {self.dt!r}")
+        dt = positive_number("dt", self.dt, SAMPLE_TIME)
         inputs = _labels(self.inputs, "inputs", nw, "w", "exogenous inputs (columns of B1)")
         outputs = _labels(self.outputs, "outputs", nz, "z", "performance outputs (rows of C1)")
         values = dict(A=A, B1=B1, B2=B2, C1=C1, C2=C2, D11=D11, D12=D12, D21=D21, D22=D22, dt=dt,

@@ -76,8 +76,14 @@ def check_definite(
         raise error(field, f"{subject}must be positive semidefinite (smallest eigenvalue {eigs.min():.3g})")
 
 
-def positive_number(field: str, value: Any, what: str = "a positive number") -> float:
-    """``value`` as a finite float ``> 0``; `InvalidDataError` naming ``field`` otherwise (booleans refused).
+#: What a sample time must be, as error messages say it.
+SAMPLE_TIME = "a positive finite sample time (seconds)"
+
+
+def positive_number(field: str, value: Any, what: str = "a positive number",
+                    error: type[InvalidDataError] = InvalidDataError) -> float:
+    """``value`` as a finite float ``> 0``; ``error`` (an `InvalidDataError`) naming ``field`` otherwise
+    (booleans refused).
 
     Examples
     --------
@@ -89,5 +95,5 @@ def positive_number(field: str, value: Any, what: str = "a positive number") -> 
     except (TypeError, ValueError):
         number = float("nan")
     if isinstance(value, bool) or not np.isfinite(number) or number <= 0:
-        raise InvalidDataError(field, f"must be {what}, got {value!r}")
+        raise error(field, f"must be {what}, got {value!r}")
     return number
