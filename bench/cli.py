@@ -1,4 +1,4 @@
-"""The command line: ``python -m bench {run,list,show,report,export,score,rescore} [--db PATH] ...``.
+"""The command line: ``python -m bench {run,list,show,report,export,score,rescore,delete} [--db PATH] ...``.
 
 Examples
 --------
@@ -8,27 +8,36 @@ Examples
     python -m bench run                                   # the quick suite
     python -m bench run --problems doyle --methods lqg,rl-search --seeds 0-4 --param b=0,0.2
     python -m bench run --suite paper-doyle --jobs 2
+    python -m bench run --suite paper --dry-run           # the cells it would compute
     python -m bench show --problems doyle
+    python -m bench show --failed                         # failed, timed-out, skipped rows and why
+    python -m bench show --columns method,n,cost_ratio,m_d,alpha --format md
     python -m bench report                                # lqgbench-report/results.md + figures/
+    python -m bench delete --methods ltr --yes            # remove rows (without --yes: count only)
     python -m bench export --format jsonl --out results.jsonl
     python -m bench rescore                               # stored controllers, current scorer
     python -m bench score --problem doyle --name my-agent controller.json     # your own controller
     python -m bench score --problem doyle --name my-agent --policy agent.py:policy
 
-Exit status: 0 on success (failed cells are results, not errors), 2 for a usage error
-(unknown name, bad value: the message names the option), 130 when interrupted (finished cells
-are kept; rerunning the same command resumes).
+Exit status: 0 on success (failed cells are results, not errors), 1 for ``delete`` without
+``--yes``, 2 for a usage error (unknown name, bad value: the message names the option) or a results
+file that cannot be used (damaged, not a results file: one line names it), 130 when interrupted
+and 141 when the output was closed (``... | head``) during a run (finished cells are kept either
+way; rerunning the same command resumes). Read-only verbs (``show``, ``export``, ``report``,
+``list``) open the results file read-only.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import shlex
 import sys
 from collections import Counter
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import methods
 import problems
@@ -36,12 +45,21 @@ from bench.harness import runner, submit, suites
 from bench.harness.executors import EXECUTORS, make_executor
 from bench.harness.progress import Progress
 from bench.harness.rescore import rescore
-from bench.harness.store import DEFAULT_PATH, Store
-from bench.kernel.errors import InvalidDataError, LqgBenchError
+from bench.harness.store import DEFAULT_PATH, STATUSES, Store
+from bench.kernel.errors import InvalidDataError, LqgBenchError, UnknownNameError
 from bench.kernel.scoring import SCORER_VERSION
 from bench.report.document import write_report
 from bench.report.export import export
-from bench.report.tables import show
+from bench.report.tables import (
+    COLUMNS,
+    FORMATS,
+    SHOW_COLUMNS,
+    TERMINAL_WIDTH,
+    failure_summary,
+    show,
+    show_failed,
+    text_table,
+)
 from bench.toolkit.perturbation import PerturbationLevel
 from bench.toolkit.scales import LIMIT, SPACE_MODES
 
@@ -50,7 +68,9 @@ DEFAULT_TIMEOUT_S = 1800.0
 DEFAULT_REPORT = "lqgbench-report/results.md"
 #: Options that do not change any result, left out of the recorded ``command``.
 _NOT_RECORDED = {"--db": 1, "--jobs": 1, "--executor": 1, "--address": 1, "--quiet": 0, "--force": 0,
-                 "--retry-failed": 0}
+                 "--retry-failed": 0, "--columns": 1, "--format": 1, "--dry-run": 0}
+#: Exit status of a run whose output was closed (128 + SIGPIPE, as a shell reports it).
+EXIT_PIPE = 141
 
 
 def recorded_command(argv: Sequence[str]) -> str:
@@ -76,54 +96,148 @@ def recorded_command(argv: Sequence[str]) -> str:
 
 
 # --------------------------------------------------------------------------- verbs
-def _store(args: argparse.Namespace) -> "Store":  # noqa: F821
+def _store(args: argparse.Namespace, *, readonly: bool = False) -> Store:
+    """``--db`` opened (read-only for the verbs that only read) and checked for damage."""
+    store = Store(args.db, readonly=readonly)
+    try:
+        store.check()
+    except BaseException:
+        store.close()
+        raise
+    return store
 
-    return Store(args.db)
 
-
-def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
+def _plan(args: argparse.Namespace) -> list[runner.Cell]:
     suite = suites.get(args.suite)
     overrides: dict[str, list[str]] = {}
     for text in args.param or ():
         name, values = runner.parse_param(text)
         overrides.setdefault(name, []).extend(values)
-    problems = runner.parse_names(args.problems)
-    methods = runner.parse_names(args.methods)
     seeds = runner.parse_seeds(args.seeds) if args.seeds is not None else None
     notes: list[str] = []
-    cells = runner.plan(suite.entries, problems=problems, methods=methods, seeds=seeds, params=overrides,
-                        suite=suite.name, notes=notes)
+    cells = runner.plan(suite.entries, problems=runner.parse_names(args.problems),
+                        methods=runner.parse_names(args.methods), seeds=seeds, params=overrides, suite=suite.name,
+                        notes=notes)
     for note in notes:
         print(f"note: {note}", file=sys.stderr)
     if not cells:
         raise InvalidDataError("run", f"suite {suite.name!r} with these filters selects no cells")
+    return cells
+
+
+def _stored_statuses(args: argparse.Namespace) -> dict[str, str]:
+    """cell id -> status of the rows in --db (empty when the file does not exist yet)."""
+    if not Path(args.db).is_file():
+        return {}
+    with _store(args, readonly=True) as store:
+        return {cid: status for status in STATUSES for cid in store.cell_ids((status,))}
+
+
+def _dry_run(args: argparse.Namespace, cells: Sequence[runner.Cell]) -> int:
+    stored = _stored_statuses(args)
+    redo = set(runner.replaced_statuses(args.force, args.retry_failed))
+    todo = [c for c in cells if c.id not in stored or stored[c.id] in redo]
+    claimed: dict[str, str] = {}
+    if Path(args.db).is_file():
+        with _store(args, readonly=True) as store:
+            claimed = store.claims()
+    print(f"{len(cells)} cells selected, {len(cells) - len(todo)} already stored, {len(todo)} would run"
+          f" (dry run: nothing computed; results file {args.db})", file=sys.stderr)
+    body = [[c.problem, c.method_id, str(c.seed),
+             ("claimed by a running run" if c.id in claimed else
+              f"recompute ({stored[c.id]})" if c.id in stored else "new")] for c in todo]
+    if body:
+        print(text_table(("problem", "method", "seed", "would"), body, TERMINAL_WIDTH))
+    return 0
+
+
+def _skipped_failures_note(cells: Sequence[runner.Cell], stored: dict[str, str], args: argparse.Namespace) -> str:
+    if args.force or args.retry_failed:
+        return ""
+    n = sum(1 for c in cells if stored.get(c.id) in ("failed", "timeout"))
+    return (f"; {n} of the stored cells failed or timed out and are not rerun (add --retry-failed to recompute them)"
+            if n else "")
+
+
+def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    cells = _plan(args)
+    if args.dry_run:
+        return _dry_run(args, cells)
     timeout = None if args.timeout == 0 else args.timeout
     executor_name = args.executor or ("serial" if args.jobs == 1 else "local")
     executor = make_executor(executor_name, jobs=args.jobs, timeout=timeout, address=args.address)
+    stored = _stored_statuses(args)
+    progress = Progress(0, enabled=False)
     with _store(args) as store:
-        todo = runner.select(cells, store, force=args.force, retry_failed=args.retry_failed)
-        progress = Progress(len(todo), enabled=not args.quiet)
-        if not args.quiet:
-            print(f"{len(cells)} cells selected, {len(cells) - len(todo)} already stored, {len(todo)} to run "
-                  f"({executor.describe()}); results in {store.path}", file=sys.stderr)
+
+        def claimed(todo: list[runner.Cell], so_far: runner.RunResult) -> None:
+            nonlocal progress
+            workers = 1 if executor_name == "serial" else executor.jobs
+            progress = Progress(todo, enabled=not args.quiet, workers=workers)
+            if args.quiet:
+                return
+            print(f"{len(cells)} cells selected, {so_far.already_stored} already stored, {len(todo)} to run "
+                  f"({executor.describe()}); results in {store.path}" + _skipped_failures_note(cells, stored, args),
+                  file=sys.stderr)
+            for owner, n in so_far.held.items():
+                print(f"note: {n} cells are being computed by another run ({owner}) on this file; not run here "
+                      f"(rerun once it has ended to fill in any it leaves)", file=sys.stderr)
+
         try:
             result = runner.run(cells, store, executor, force=args.force, retry_failed=args.retry_failed,
-                                command=recorded_command(argv), on_row=progress.update)
+                                command=recorded_command(argv), on_row=lambda row: progress.update(row),
+                                on_start=lambda cell: progress.started(cell), on_claimed=claimed)
         except KeyboardInterrupt:
             progress.close()
             print(f"\ninterrupted: {progress.done} cells of this run stored in {store.path}; "
                   f"rerun the same command to resume", file=sys.stderr)
             return 130
+        except BrokenPipeError:
+            with contextlib.suppress(OSError, ValueError):
+                progress.close()
+            _output_closed(f"output closed: the run stopped; {progress.done} cells of this run stored in "
+                           f"{store.path}; rerun the same command to resume")
+            return EXIT_PIPE
         progress.close()
         rows = store.rows(cell_ids=[c.id for c in cells])
     counts = ", ".join(f"{n} {s}" for s, n in sorted(result.counts.items())) or "nothing new"
-    if not args.quiet:
-        print(f"ran {result.ran} cells ({counts}); {result.already_stored} were already stored", file=sys.stderr)
-    print(show(rows))
+    try:
+        if not args.quiet:
+            print(f"ran {result.ran} cells ({counts}); {result.already_stored} were already stored", file=sys.stderr)
+        print(show(rows, runner.parse_names(args.columns), args.format))
+        summary = failure_summary(rows)
+        if summary and not args.quiet:
+            n = sum(1 for r in rows if r["status"] in ("failed", "timeout"))
+            print(f"\n{n} of these {len(rows)} rows failed or timed out, per method (first line of each error):",
+                  file=sys.stderr)
+            print("\n".join(summary), file=sys.stderr)
+            print(f"details: python -m bench show --failed --db {args.db}; to recompute them: rerun with "
+                  f"--retry-failed", file=sys.stderr)
+    except BrokenPipeError:
+        _output_closed(f"output closed before the tables were written; every row is stored in {args.db} "
+                       f"(`python -m bench show --db {args.db}`)")
+        return EXIT_PIPE
     return 0
 
 
+def _output_closed(message: str) -> None:
+    """Say ``message`` on stderr if it is still open, and point stdout at /dev/null so that the interpreter's
+    final flush does not fail again."""
+    if message:
+        with contextlib.suppress(OSError, ValueError):
+            sys.stderr.write(message + "\n")
+            sys.stderr.flush()
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(devnull, stream.fileno())
+
+
 def cmd_list(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    stored = None
+    if Path(args.db).is_file():  # first: a damaged file is reported before the problems are posed
+        with _store(args, readonly=True) as store:
+            stored = store.count()
     out = ["Problems (states/inputs/outputs):"]
     for name in problems.names():
         p = problems.get(name)
@@ -155,26 +269,83 @@ def cmd_list(args: argparse.Namespace, argv: Sequence[str]) -> int:
         out.append(f"  {name:<18} {suites.get(name).description}")
     out.append("")
     out.append(f"Executors: {', '.join(EXECUTORS)}")
-    if Path(args.db).is_file():
-        with _store(args) as store:
-            out.append(f"Results: {store.count()} rows in {args.db}")
+    if stored is not None:
+        out.append(f"Results: {stored} rows in {args.db}")
     print("\n".join(out))
     return 0
 
 
+def _filters(args: argparse.Namespace, store: Store) -> dict[str, Any]:
+    """The row filters of ``--problems``, ``--methods`` (names or method ids), ``--status`` and ``--seeds``,
+    each name checked against the registered and the stored names (an unknown one is an error listing them)."""
+    problem_names, method_names = runner.parse_names(args.problems), runner.parse_names(args.methods)
+    if problem_names or method_names:
+        stored = store.distinct("problem", "method", "method_id")
+    for name in problem_names or ():
+        known = sorted(set(problems.names()) | stored["problem"])
+        if name not in known:
+            raise UnknownNameError("problem (--problems)", name, known)
+    for name in method_names or ():
+        known = sorted(set(methods.names()) | stored["method"])
+        if name not in known and name not in stored["method_id"]:
+            raise UnknownNameError("method (--methods)", name, known)
+    statuses = runner.parse_names(getattr(args, "status", None))
+    for status in statuses or ():
+        if status not in STATUSES:
+            raise UnknownNameError("status (--status)", status, STATUSES)
+    seeds = getattr(args, "seeds", None)
+    return {"problem": problem_names, "method": method_names, "statuses": statuses,
+            "seeds": runner.parse_seeds(seeds) if seeds is not None else None}
+
+
+def _no_match(args: argparse.Namespace, store: Store) -> str:
+    return f"no stored rows match these filters ({store.count()} rows in {args.db}; `python -m bench show` lists them)"
+
+
 def cmd_show(args: argparse.Namespace, argv: Sequence[str]) -> int:
     _require_db(args)
-    with _store(args) as store:
-        rows = store.rows(problem=runner.parse_names(args.problems), method=runner.parse_names(args.methods))
-    print(show(rows))
+    with _store(args, readonly=True) as store:
+        filters = _filters(args, store)
+        rows = store.rows(**filters)
+        if not rows and any(v is not None for v in filters.values()):
+            print(_no_match(args, store), file=sys.stderr)
+            return 0
+    if args.failed:
+        print(show_failed(rows, args.format))
+    else:
+        print(show(rows, runner.parse_names(args.columns), args.format))
+    return 0
+
+
+def cmd_delete(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    _require_db(args)
+    with _store(args, readonly=not args.yes) as store:
+        filters = _filters(args, store)
+        if not any(v is not None for v in filters.values()) and not args.all:
+            raise InvalidDataError("delete", "give filters (--problems, --methods, --status, --seeds) or --all")
+        rows = store.rows(**filters)
+        counts = Counter(r["status"] for r in rows)
+        what = ", ".join(f"{n} {s}" for s, n in sorted(counts.items())) or "none"
+        if not args.yes:
+            per_method = Counter(r.get("method_id") or r["method"] for r in rows)
+            print(f"would delete {len(rows)} of {store.count()} rows in {args.db} ({what}); add --yes to delete them",
+                  file=sys.stderr)
+            for mid, n in per_method.most_common():
+                print(f"  {n:>5}  {mid}", file=sys.stderr)
+            return 1 if rows else 0
+        n = store.delete(**filters)
+        print(f"deleted {n} rows ({what}) from {args.db}; {store.count()} remain", file=sys.stderr)
     return 0
 
 
 def cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
     _require_db(args)
-    with _store(args) as store:
+    with _store(args, readonly=True) as store:
         rows = store.rows()
-    out = write_report(rows, args.out, args.figures)
+    try:
+        out = write_report(rows, args.out, args.figures)
+    except OSError as exc:
+        raise InvalidDataError("--out", f"cannot write the report ({exc.strerror or exc}: {exc.filename})") from None
     print(f"wrote {out} ({len(rows)} rows)", file=sys.stderr)
     return 0
 
@@ -197,8 +368,8 @@ def cmd_rescore(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 def cmd_export(args: argparse.Namespace, argv: Sequence[str]) -> int:
     _require_db(args)
-    with _store(args) as store:
-        rows = store.rows(problem=runner.parse_names(args.problems), method=runner.parse_names(args.methods))
+    with _store(args, readonly=True) as store:
+        rows = store.rows(**_filters(args, store))
     if args.out in (None, "-"):
         export(rows, args.format, sys.stdout)
     else:
@@ -245,7 +416,7 @@ def cmd_score(args: argparse.Namespace, argv: Sequence[str]) -> int:
     counts = ", ".join(f"{n} {st}" for st, n in sorted(Counter(r["status"] for r in rows).items()))
     print(f"stored {len(rows)} rows for {args.name!r} on {rows[0]['problem']!r} ({counts}) in {args.db}",
           file=sys.stderr)
-    with _store(args) as store:
+    with _store(args, readonly=True) as store:
         print(show(store.rows(problem=rows[0]["problem"], method=args.name)))
     return 0
 
@@ -298,13 +469,23 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"results database (SQLite; default ./{DEFAULT_PATH})")
     filters = argparse.ArgumentParser(add_help=False)
     filters.add_argument("--problems", metavar="A,B", help="only these problems")
-    filters.add_argument("--methods", metavar="X,Y", help="only these methods")
+    filters.add_argument("--methods", metavar="X,Y", help="only these methods (names, or full ids as "
+                                                          "`show` lists them: 'ltr[q=10]')")
+    row_filters = argparse.ArgumentParser(add_help=False)
+    row_filters.add_argument("--status", metavar="S,T", help=f"only rows with these statuses ({', '.join(STATUSES)})")
+    row_filters.add_argument("--seeds", metavar="0-4|0,2,5", help="only these seeds")
+    tables = argparse.ArgumentParser(add_help=False)
+    tables.add_argument("--columns", metavar="A,B", help=f"table columns (default {','.join(SHOW_COLUMNS)}; "
+                                                         f"any of {', '.join(COLUMNS)})")
+    tables.add_argument("--format", choices=FORMATS, default="text",
+                        help="text (aligned, fits 100 columns; default), md (markdown) or csv")
 
     parser = argparse.ArgumentParser(prog="python -m bench", description="lqgbench: robustness of RL vs model-based "
                                      "controllers on LQG problems.")
     sub = parser.add_subparsers(dest="verb", required=True)
 
-    run = sub.add_parser("run", parents=[common, filters], help="compute cells (resumes; default: the quick suite)")
+    run = sub.add_parser("run", parents=[common, filters, tables],
+                         help="compute cells (resumes; default: the quick suite)")
     run.add_argument("--suite", default="quick", help="suite to run (see `list`; default quick)")
     run.add_argument("--seeds", metavar="0-4|0,2,5", help="seeds (replace the suite's seeds)")
     run.add_argument("--param", action="append", metavar="[PROBLEM:]NAME=V1,V2",
@@ -319,13 +500,23 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--force", action="store_true", help="recompute cells already stored")
     run.add_argument("--retry-failed", action="store_true", help="recompute failed and timed-out cells")
     run.add_argument("--quiet", action="store_true", help="no progress output")
+    run.add_argument("--dry-run", action="store_true", help="list the cells the run would compute; compute none")
     run.set_defaults(func=cmd_run)
 
     lst = sub.add_parser("list", parents=[common], help="problems, methods (plugins included), suites")
     lst.set_defaults(func=cmd_list)
 
-    shw = sub.add_parser("show", parents=[common, filters], help="results tables in the terminal")
+    shw = sub.add_parser("show", parents=[common, filters, row_filters, tables], help="results tables in the terminal")
+    shw.add_argument("--failed", action="store_true", help="list failed, timed-out and skipped rows with their errors "
+                                                           "and warnings")
     shw.set_defaults(func=cmd_show)
+
+    dlt = sub.add_parser("delete", parents=[common, filters, row_filters], help="remove stored rows matching filters",
+                         description="Remove the rows matching every given filter, in one transaction. Without "
+                                     "--yes nothing is removed: the count per method id is printed (exit 1).")
+    dlt.add_argument("--yes", action="store_true", help="delete (without it: only say what would be deleted)")
+    dlt.add_argument("--all", action="store_true", help="select every row (needed when no filter is given)")
+    dlt.set_defaults(func=cmd_delete)
 
     rep = sub.add_parser("report", parents=[common], help="regenerate the markdown report")
     rep.add_argument("--out", default=DEFAULT_REPORT, help=f"report file (default {DEFAULT_REPORT})")
@@ -340,7 +531,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "each row trained against, if any)")
     rsc.set_defaults(func=cmd_rescore)
 
-    exp = sub.add_parser("export", parents=[common, filters], help="write rows as csv or jsonl")
+    exp = sub.add_parser("export", parents=[common, filters, row_filters], help="write rows as csv or jsonl")
     exp.add_argument("--format", choices=("csv", "jsonl"), default="jsonl", help="default jsonl")
     exp.add_argument("--out", default=None, help="file (default stdout)")
     exp.set_defaults(func=cmd_export)
@@ -393,8 +584,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except BrokenPipeError:  # output piped into e.g. `head`, which stopped reading: it has what it wanted
+        _output_closed("")
         return 0

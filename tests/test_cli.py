@@ -14,7 +14,8 @@ import pytest
 from test_runner import REPO, harness_plugin  # noqa: F401 - fixture
 
 from bench.cli import main, recorded_command
-from bench.harness.progress import Progress
+from bench.harness.progress import Progress, clock
+from bench.harness.runner import Cell
 from bench.harness.store import Store
 from bench.report import document
 from bench.report import tables as report
@@ -41,7 +42,11 @@ def test_run_prints_table_and_resumes(db, capsys):
                         "--jobs", "1")
     assert rc == 0
     assert "2 cells selected, 2 already stored, 0 to run" in err
-    assert "== doyle" in out and "137316" in out  # the verified LQG cost of Doyle's example
+    assert "1 of the stored cells failed or timed out and are not rerun (add --retry-failed" in err
+    assert "== doyle" in out and "J/J_LQG" in out
+    assert max(map(len, out.splitlines())) <= report.TERMINAL_WIDTH
+    rc, out, _ = _run(capsys, "show", "--db", str(db), "--columns", "cost,n")
+    assert "137316" in out  # the verified LQG cost of Doyle's example
     lines = [ln for ln in out.splitlines() if ln.startswith("t-unstable")]
     assert len(lines) == 1 and " 1 " in lines[0] and "0/1" in lines[0]  # one failed, zero stable
 
@@ -141,8 +146,8 @@ def test_python_dash_m_bench_entry_point(tmp_path):
                            "doyle", "--methods", "lqg", "--jobs", "2"], cwd=REPO, capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert "[1/1] doyle lqg seed=0 ok" in proc.stderr  # non-terminal progress: one line per cell
-    assert "137316" in proc.stdout
+    assert "[1/1] doyle lqg seed=0 ok in " in proc.stderr  # non-terminal progress: one line per cell
+    assert "lqg  " in proc.stdout and "J/J_LQG" in proc.stdout
 
 
 def test_progress_bar_on_a_terminal():
@@ -151,16 +156,42 @@ def test_progress_bar_on_a_terminal():
             return True
 
     stream = Tty()
-    bar = Progress(2, stream, delay=0.0)
-    bar.update({"status": "failed"})
-    bar.update({"status": "ok"})
+    cells = [Cell("doyle", "lqg", {}, 0), Cell("doyle", "ltr", {"q": 1.0}, 0, "ltr[q=1]")]
+    bar = Progress(cells, stream, delay=0.0)
+    bar.started(cells[0])
+    assert "running: doyle lqg seed=0 0:00" in stream.getvalue()
+    bar.update({**_finished(cells[0]), "status": "failed"})
+    bar.update({**_finished(cells[1]), "status": "ok"})
     bar.close()
     text = stream.getvalue()
-    assert text.startswith("\r[") and "1/2 cells, 1 failed" in text and "ETA" in text
-    assert text.endswith("2/2 cells, 1 failed, 0:00 elapsed, ETA 0:00\n")
+    assert text.startswith("\r\033[K[") and "1/2 done (1 failed)" in text and "ETA" in text
+    assert text.endswith("2/2 done (1 failed), 0:00 elapsed, ETA 0:00\n")
     quiet = Tty()
-    Progress(1, quiet, enabled=False).update({"status": "ok"})
+    Progress(1, quiet, enabled=False).update({"status": "ok", "cell_id": "x", "method": "m", "problem": "p"})
     assert quiet.getvalue() == ""
+
+
+def _finished(cell, seconds=0.0, order=2):
+    return {"cell_id": cell.id, "problem": cell.problem, "method": cell.method, "method_id": cell.method_id,
+            "seed": cell.seed, "synthesis_time": seconds, "score_time": 0.0, "problem_order": order}
+
+
+def test_the_eta_counts_each_remaining_cell_by_its_method_and_problem_size():
+    a = [Cell("p2", "fast", {}, s) for s in range(4)] + [Cell("p2", "slow", {}, s) for s in range(2)]
+    b = [Cell("p20", "slow", {}, 0), Cell("p20", "fast", {}, 0), Cell("p200", "slow", {}, 0), Cell("px", "new", {}, 0)]
+    bar = Progress(a + b, io.StringIO(), workers=2)
+    assert bar.eta() == "ETA ?"
+    bar.update({**_finished(a[0], 1.0, order=2), "status": "ok"})
+    bar.update({**_finished(a[4], 100.0, order=2), "status": "ok"})
+    bar.update({**_finished(b[0], 1000.0, order=20), "status": "ok"})
+    est = bar.estimator
+    assert est.seconds("fast", "p2") == 1.0 and est.seconds("slow", "p20") == 1000.0
+    assert est.seconds("slow", "px") == (100.0 + 1000.0) / 2  # order unknown: the method's mean
+    bar.update({**_finished(b[1], 5.0, order=20), "status": "ok"})
+    bar.update({"cell_id": "other", "problem": "p200", "method": "lqg", "problem_order": 200, "status": "ok"})
+    assert est.seconds("slow", "p200") == 1000.0  # the nearest order measured (20), not the order-2 cells
+    # left: fast on p2 x3 (1 s each), slow on p2 x1 (100 s), slow on p200 (1000 s), new on px (not timed)
+    assert bar.eta() == f"ETA >= {clock((3 * 1.0 + 100.0 + 1000.0) / 2)} (+1 cells not timed yet)"
 
 
 def test_report_writes_to_its_own_folder_by_default(db, tmp_path, monkeypatch):

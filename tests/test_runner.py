@@ -95,6 +95,30 @@ class Grid(ModelBasedMethod):
         return Synthesis(lqg_solution(problem).controller)
 
 
+class Warns(ModelBasedMethod):
+    """LQG, after warning as scipy's pole placement does (three times) and once more otherwise."""
+    name: ClassVar[str] = "t-warn"
+    stochastic: ClassVar[bool] = False
+    def synthesize(self, problem, params, seed):
+        import warnings
+        for _ in range(3):
+            warnings.warn("Convergence was not reached after maxiter iterations.", UserWarning)
+        warnings.warn("something odd", RuntimeWarning)
+        return Synthesis(lqg_solution(problem).controller, solver_status="done")
+
+
+class WarnsModelFree(ModelFreeMethod):
+    """Warns in its isolated process, then returns u = 0 (unstable on Doyle's plant)."""
+    name: ClassVar[str] = "t-warn-free"
+    stochastic: ClassVar[bool] = False
+    def synthesize(self, env, params, seed):
+        import warnings
+        warnings.warn("from the agent", UserWarning)
+        m, p = env.spec.n_inputs, env.spec.n_outputs
+        return Synthesis(Controller(AK=np.zeros((0, 0)), BK=np.zeros((0, p)), CK=np.zeros((m, 0)),
+                                    DK=np.zeros((m, p)), dt=env.spec.dt), solver_status="zero")
+
+
 class NeedsTwoInputs(ModelFreeMethod):
     name: ClassVar[str] = "t-mimo-only"
     stochastic: ClassVar[bool] = False
@@ -115,6 +139,8 @@ TEST_ENTRY_POINTS = {
         "t-slow": "lqgbench_harness_testplugin:Slow",
         "t-grid": "lqgbench_harness_testplugin:Grid",
         "t-mimo-only": "lqgbench_harness_testplugin:NeedsTwoInputs",
+        "t-warn": "lqgbench_harness_testplugin:Warns",
+        "t-warn-free": "lqgbench_harness_testplugin:WarnsModelFree",
     },
 }
 
@@ -216,7 +242,8 @@ def test_grid_expansion_seeds_and_ids(harness_plugin):
     assert runner.Cell("doyle", "t-grid", {"k": 2, "a": 1.0}, 0).id == runner.Cell("doyle", "t-grid",
                                                                                   {"a": 1.0, "k": 2}, 0).id
     ids = {c.method_id for c in grid}
-    assert "t-grid[a=2,k=1]" in ids and "t-grid" in ids  # a=1, k=2 are the defaults
+    # a=1, k=2 are the defaults, but grid parameters label every row, defaults included
+    assert ids == {"t-grid[a=1,k=1]", "t-grid[a=1,k=2]", "t-grid[a=2,k=1]", "t-grid[a=2,k=2]"}
 
 
 def test_param_override_coercion_and_errors(harness_plugin):
@@ -354,3 +381,46 @@ def test_make_executor_and_option_errors():
         LocalExecutor(jobs=0)
     with pytest.raises(InvalidDataError, match="--timeout"):
         LocalExecutor(timeout=-1)
+
+
+# --------------------------------------------------------------------------- warnings
+def test_warnings_are_stored_with_the_row_and_not_printed(harness_plugin, tmp_path, capfd):
+    """Warnings raised in a cell (here and in a model-free method's own process) become the row's
+    ``warnings``; a convergence warning is named in ``solver_status``; nothing reaches stderr."""
+    cells = _cells(["t-warn", "t-warn-free"])
+    with Store(tmp_path / "db.sqlite") as store:
+        runner.run(cells, store, SerialExecutor())
+        rows = {r["method"]: r for r in store.rows()}
+    warned = rows["t-warn"]
+    assert warned["status"] == "ok"
+    assert warned["warnings"] == [
+        {"category": "UserWarning", "message": "Convergence was not reached after maxiter iterations.", "count": 3},
+        {"category": "RuntimeWarning", "message": "something odd", "count": 1}]
+    assert warned["solver_status"] == ("done; library warning: UserWarning: Convergence was not reached after "
+                                       "maxiter iterations.")
+    free = rows["t-warn-free"]
+    assert free["status"] == "failed" and "unstable" in free["error"]  # u = 0 on Doyle's unstable plant
+    assert free["warnings"] == [{"category": "UserWarning", "message": "from the agent", "count": 1}]
+    assert free["solver_status"] == "zero"
+    err = capfd.readouterr().err
+    assert "Convergence was not reached" not in err and "from the agent" not in err
+
+
+def test_a_cell_without_warnings_stores_an_empty_list():
+    row = runner.run_cell(runner.Cell("doyle", "lqg", {}, 0))
+    assert row["warnings"] == [] and row["solver_status"] == "closed-form"
+
+
+# --------------------------------------------------------------------------- claims
+def test_a_second_run_skips_the_cells_another_live_run_claimed(harness_plugin, tmp_path):
+    cells = _cells(["t-boom", "lqg", "t-mimo-only"])
+    boom = next(c for c in cells if c.method == "t-boom")
+    with Store(tmp_path / "db.sqlite") as store:
+        other = store.claim([boom.id], "someone-else")  # a live owner: this process, heartbeat now
+        assert other.cell_ids == [boom.id]
+        result = runner.run(cells, store, SerialExecutor())
+        assert result.ran == 2 and sum(result.held.values()) == 1
+        assert {r["method"] for r in store.rows()} == {"lqg", "t-mimo-only"}
+        assert store.claims() == {boom.id: "someone-else"}  # a run releases only its own claims
+        store.release("someone-else")
+        assert runner.run(cells, store, SerialExecutor()).ran == 1 and store.claims() == {}

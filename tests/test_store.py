@@ -174,3 +174,117 @@ def test_multiloop_bounds_are_stored_exported_and_reported_and_old_rows_still_lo
     assert MULTILOOP_HEADER in report and "## Results by problem" in report
     # A one-input plant's table has no such column.
     assert MULTILOOP_HEADER not in table_headers([{"problem": "doyle", "status": "ok", "alpha_loop": [0.1]}])
+
+
+# --------------------------------------------------------------------------- faults
+def _stored(tmp_path, n=3):
+    path = tmp_path / "r.sqlite"
+    with Store(path) as store:
+        store.write_many(_row(cell_id=f"c{i}", seed=i, status="ok" if i else "failed", error=None if i else "x",
+                              info={"pad": "p" * 2000}) for i in range(n))
+    return path
+
+
+def test_a_read_only_store_reads_and_writes_nothing(tmp_path):
+    path = _stored(tmp_path)
+    before = (path.read_bytes(), path.stat().st_mtime_ns)
+    with Store(path, readonly=True) as store:
+        assert store.count() == 3 and len(store.rows(statuses=["ok"])) == 2
+        with pytest.raises(InvalidDataError, match="read-only"):
+            store.write(_row(cell_id="new"))
+        with pytest.raises(sqlite3.OperationalError, match="readonly"):
+            store._conn.execute("DELETE FROM results")  # the connection itself refuses writes (mode=ro)
+    assert (path.read_bytes(), path.stat().st_mtime_ns) == before
+    wal = tmp_path / "r.sqlite-wal"  # SQLite's WAL index may be created beside the file, never written to
+    assert not wal.exists() or wal.stat().st_size == 0
+
+
+def test_a_read_only_store_falls_back_to_immutable_where_sqlite_cannot_create_its_wal_index(tmp_path, monkeypatch):
+    """In a folder it may not write, SQLite cannot open a WAL file with mode=ro ("attempt to write a readonly
+    database"); the store then opens it immutable. Root ignores permissions, so the refusal is simulated."""
+    path = _stored(tmp_path)
+    real = sqlite3.connect
+    tried = []
+
+    class Refusing:
+        def __init__(self, conn):
+            self.conn = conn
+
+        def execute(self, *args):
+            raise sqlite3.OperationalError("attempt to write a readonly database")
+
+        def close(self):
+            self.conn.close()
+
+    def connect(target, *args, **kwargs):
+        tried.append(target)
+        conn = real(target, *args, **kwargs)
+        return conn if "immutable=1" in target else Refusing(conn)
+
+    monkeypatch.setattr(sqlite3, "connect", connect)
+    with Store(path, readonly=True) as store:
+        assert store.count() == 3
+    assert [t.endswith("?mode=ro") for t in tried] == [True, False] and tried[1].endswith("&immutable=1")
+
+
+def test_a_damaged_or_foreign_file_is_one_clear_error(tmp_path):
+    from bench.harness.store import StoreError
+
+    path = _stored(tmp_path, n=40)
+    data = bytearray(path.read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 4096] = b"\xff" * 4096
+    path.write_bytes(bytes(data))
+    for readonly in (True, False):
+        with pytest.raises(StoreError) as info:
+            with Store(path, readonly=readonly) as store:
+                store.check()
+        message = str(info.value)
+        assert message.startswith(f"--db: results file {str(path)!r} is damaged (") and "\n" not in message
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(b"not a database" * 100)
+    with pytest.raises(StoreError, match="is damaged \\(file is not a database\\)"):
+        Store(junk, readonly=True)
+    other = tmp_path / "other.sqlite"
+    sqlite3.connect(other).execute("CREATE TABLE t (x)").connection.commit()
+    with pytest.raises(StoreError, match="without a 'results' table"):
+        Store(other, readonly=True)
+    with pytest.raises(InvalidDataError, match="no results file"):
+        Store(tmp_path / "missing.sqlite", readonly=True)
+
+
+def test_filters_by_method_id_status_seed_and_delete(tmp_path):
+    path = _stored(tmp_path, n=4)
+    with Store(path) as store:
+        assert len(store.rows(method="m[b=0.1]")) == 4 and len(store.rows(method="m")) == 4
+        assert store.rows(method="m[b=0.2]") == []
+        assert [r["seed"] for r in store.rows(seeds=[0, 2])] == [0, 2]
+        assert [r["cell_id"] for r in store.rows(statuses=["failed"])] == ["c0"]
+        assert store.distinct("problem", "status") == {"problem": {"doyle"}, "status": {"ok", "failed"}}
+        assert store.delete(statuses=["ok"], seeds=[1, 2, 9]) == 2
+        assert sorted(store.cell_ids()) == ["c0", "c3"]
+
+
+def test_claims_exclude_stored_and_live_cells_and_expire(tmp_path, monkeypatch):
+    import bench.harness.store as store_module
+
+    path = _stored(tmp_path, n=2)  # c0 failed, c1 ok
+    with Store(path) as store:
+        first = store.claim(["c0", "c1", "n1", "n2"], "A")
+        assert first.cell_ids == ["n1", "n2"] and first.held == {}
+        assert store.claim(["c0"], "R", replace=("failed", "timeout")).cell_ids == ["c0"]
+        second = store.claim(["n1", "n2", "n3"], "B")
+        assert second.cell_ids == ["n3"] and sum(second.held.values()) == 2
+        store.write(_row(cell_id="n1"), release="A")  # the row and the release of its claim: one transaction
+        assert "n1" not in store.claims() and store.claims()["n2"] == "A"
+        # A owner on this host whose process is gone (kill -9): its claims are taken over at once.
+        store._conn.execute("UPDATE claims SET pid = ? WHERE owner = 'A'", [2**22 + 12345])
+        assert store.claim(["n2"], "C").cell_ids == ["n2"]
+        # An owner whose heartbeat stopped: stale after STALE_S.
+        store._conn.execute("UPDATE claims SET heartbeat = heartbeat - ? WHERE owner = 'C'",
+                            [store_module.STALE_S + 1])
+        assert store.claim(["n2"], "D").cell_ids == ["n2"]
+        store.touch("D")
+        assert store.claim(["n2"], "E").cell_ids == []
+        store.release("D")
+        assert store.claim(["n2"], "E").cell_ids == ["n2"]

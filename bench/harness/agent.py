@@ -19,6 +19,7 @@ import time
 import traceback
 from typing import Any
 
+from bench.harness.capture import capture_warnings
 from bench.harness.channel import Channel, ErrorReport, Memo
 from bench.harness.store import to_jsonable
 from bench.toolkit.environment import Environment
@@ -58,16 +59,17 @@ def _watch_parent(parent: int) -> None:
 def _run(channel: Any, method: Any, spec: Any, offers: tuple[str, ...], params: Any, seed: int) -> None:
     memo = Memo()
     env = Environment(spec, {name: _RemoteOracle(channel, name, memo) for name in offers})
-    try:
-        synthesis = method.synthesize(env, params, seed)
-    except Exception as exc:  # noqa: BLE001 - the harness writes the failed row
-        tb = "".join(traceback.format_tb(exc.__traceback__)[-4:]).rstrip()
-        channel.send("raised", ErrorReport.of(exc, tb), env.usage().to_dict())
-        return
+    with capture_warnings() as log:  # sent with the result: the harness stores them with the row
+        try:
+            synthesis = method.synthesize(env, params, seed)
+        except Exception as exc:  # noqa: BLE001 - the harness writes the failed row
+            tb = "".join(traceback.format_tb(exc.__traceback__)[-4:]).rstrip()
+            channel.send("raised", ErrorReport.of(exc, tb), env.usage().to_dict(), log.to_list())
+            return
     if isinstance(synthesis, Synthesis):  # facts as JSON values, so that any plugin's info can cross
         synthesis = Synthesis(synthesis.controller, synthesis.iterations, synthesis.evaluations,
                               synthesis.converged, str(synthesis.solver_status or ""), to_jsonable(synthesis.info))
-    channel.send("done", synthesis, env.usage().to_dict())
+    channel.send("done", synthesis, env.usage().to_dict(), log.to_list())
 
 
 def main() -> None:

@@ -9,14 +9,17 @@ choice of ``python -m bench run``)::
         name: ClassVar[str]
         def __init__(self, *, jobs: int | None = None, timeout: float | None = None,
                      address: str | None = None) -> None: ...
-        def run(self, cells: Sequence[Cell], run_cell: Callable[[Cell], dict]) -> Iterator[dict]: ...
+        def run(self, cells: Sequence[Cell], run_cell: Callable[[Cell], dict], *,
+                on_start: Callable[[Cell], None] | None = None) -> Iterator[dict]: ...
 
 ``run`` yields one row (a dict in the `bench.harness.store` format, with ``cell_id``) per cell, in any
 order, as soon as each finishes. ``run_cell`` is `bench.harness.runner.run_cell`, a picklable top-level
 function, so an executor only has to ship ``(run_cell, cell)`` somewhere and bring the row back;
 it never writes the store (the parent does). A cell stopped by the per-cell ``timeout`` must
 still yield a row: `bench.harness.runner.timeout_row`. ``run`` must clean up its workers when the
-generator is closed early (``close()`` is called on Ctrl-C).
+generator is closed early (``close()`` is called on Ctrl-C). ``on_start``, when given, is called
+(in the parent) with each cell as it starts running, where the executor can know that; the progress
+line shows those cells as running.
 
 A new executor is a subclass plus ``@register``; e.g. a Dask one submits
 ``client.submit(run_cell, cell, pure=False)`` for each cell and yields results from
@@ -61,6 +64,7 @@ from bench.kernel.errors import InvalidDataError, UnknownNameError
 
 Row = dict[str, Any]
 RunCell = Callable[[Cell], Row]
+OnStart = Callable[[Cell], None]
 
 
 class Executor:
@@ -77,8 +81,8 @@ class Executor:
         self.timeout = timeout
         self.address = address
 
-    def run(self, cells: Sequence[Cell], run_cell: RunCell) -> Iterator[Row]:
-        """Yield the row of every cell as it finishes."""
+    def run(self, cells: Sequence[Cell], run_cell: RunCell, *, on_start: OnStart | None = None) -> Iterator[Row]:
+        """Yield the row of every cell as it finishes (``on_start(cell)`` as each starts, where known)."""
         raise NotImplementedError
 
     def describe(self) -> str:
@@ -131,10 +135,12 @@ class SerialExecutor(Executor):
 
     name: ClassVar[str] = "serial"
 
-    def run(self, cells: Sequence[Cell], run_cell: RunCell) -> Iterator[Row]:
+    def run(self, cells: Sequence[Cell], run_cell: RunCell, *, on_start: OnStart | None = None) -> Iterator[Row]:
         if cells and self.timeout is not None:
             warm_up()
         for cell in cells:
+            if on_start is not None:
+                on_start(cell)
             t0 = time.monotonic()
             try:
                 with _alarm(self.timeout):
@@ -241,7 +247,7 @@ class LocalExecutor(Executor):
 
     name: ClassVar[str] = "local"
 
-    def run(self, cells: Sequence[Cell], run_cell: RunCell) -> Iterator[Row]:
+    def run(self, cells: Sequence[Cell], run_cell: RunCell, *, on_start: OnStart | None = None) -> Iterator[Row]:
         pending = deque(cells)
         if not pending:
             return
@@ -260,6 +266,8 @@ class LocalExecutor(Executor):
                         if w is None:
                             w = slots[i] = start()
                         w.assign(pending.popleft())
+                        if w.ready and on_start is not None:
+                            on_start(w.cell)
                 busy = [w for w in slots if w is not None and w.cell is not None]
                 if not busy:
                     return
@@ -284,6 +292,8 @@ class LocalExecutor(Executor):
                         else:
                             if kind == "ready":  # imports done: the cell's clock starts now
                                 w.ready, w.started = True, now
+                                if on_start is not None:
+                                    on_start(cell)
                                 continue
                             w.cell = None
                         yield row
@@ -317,7 +327,7 @@ class DaskExecutor(Executor):
 
     name: ClassVar[str] = "dask"
 
-    def run(self, cells: Sequence[Cell], run_cell: RunCell) -> Iterator[Row]:
+    def run(self, cells: Sequence[Cell], run_cell: RunCell, *, on_start: OnStart | None = None) -> Iterator[Row]:
         if not self.address:
             raise InvalidDataError("--address", "the dask executor needs the scheduler address, e.g. "
                                                 "--address tcp://127.0.0.1:8786")

@@ -39,9 +39,10 @@ _EXIT_GRACE = 2.0
 class IsolatedMethodError(MethodError):
     """The method raised in its isolated process; ``report`` holds its type, message and traceback."""
 
-    def __init__(self, report: ErrorReport) -> None:
+    def __init__(self, report: ErrorReport, warnings: list[dict[str, Any]] | None = None) -> None:
         super().__init__(report.describe())
         self.report = report
+        self.warnings = list(warnings or [])
 
 
 @dataclass(frozen=True)
@@ -56,11 +57,14 @@ class IsolatedResult:
         What the harness's environment answered (counted on this side of the pipe).
     reported : dict
         What the method's proxy environment counted (its own view, for comparison).
+    warnings : list of dict
+        The warnings raised in the agent process while the method ran (`bench.harness.capture`).
     """
 
     synthesis: Synthesis
     usage: Usage
     reported: dict[str, int]
+    warnings: tuple[dict[str, Any], ...] = ()
 
 
 class AgentProcess:
@@ -131,6 +135,12 @@ def shutdown() -> None:
 atexit.register(shutdown)
 
 
+def _warnings(message: tuple[Any, ...]) -> list[dict[str, Any]]:
+    """The warnings list of a "done" or "raised" message (plain dicts only; anything else is dropped)."""
+    entries = message[3] if len(message) > 3 and isinstance(message[3], list) else []
+    return [e for e in entries if isinstance(e, dict)]
+
+
 def run_isolated(method: Method, env: Environment, params: Mapping[str, Any], seed: int) -> IsolatedResult:
     """Run ``method.synthesize`` in an agent process against ``env``, served from here.
 
@@ -193,10 +203,10 @@ def run_isolated(method: Method, env: Environment, params: Mapping[str, Any], se
                     agent.channel.send("value", value)
             elif kind == "done":
                 reusable = True
-                return IsolatedResult(message[1], env.usage(), dict(message[2]))
+                return IsolatedResult(message[1], env.usage(), dict(message[2]), tuple(_warnings(message)))
             elif kind == "raised":
                 reusable = True
-                raise IsolatedMethodError(message[1])
+                raise IsolatedMethodError(message[1], _warnings(message))
             else:
                 raise MethodError(f"the isolated method sent an unknown message {kind!r}")
     finally:

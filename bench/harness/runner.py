@@ -19,11 +19,16 @@ unstable (the scores row is kept, ``stable=False``); ``"timeout"`` is written by
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import math
+import os
+import socket
+import threading
 import time
 import traceback
+import uuid
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
@@ -31,11 +36,18 @@ import numpy as np
 
 import methods as method_registry
 import problems as problem_registry
+from bench.harness.capture import WarningLog, capture_warnings, convergence_note
 from bench.harness.isolation import IsolatedMethodError, run_isolated
 from bench.harness.provenance import collect
-from bench.harness.store import canonical_json, to_jsonable
+from bench.harness.store import (
+    HEARTBEAT_S,
+    STATUSES,
+    Store,
+    canonical_json,
+    to_jsonable,
+)
 from bench.kernel.controller import Controller
-from bench.kernel.errors import InvalidDataError, UnknownNameError
+from bench.kernel.errors import InvalidDataError, LqgBenchError, UnknownNameError
 from bench.kernel.scoring import SCORER_VERSION, lqg_reference, score
 from bench.kernel.support import support_scores
 from bench.toolkit.environment import env_spec, make_environment
@@ -120,11 +132,25 @@ def parse_param(text: str) -> tuple[str, list[str]]:
 
 
 def parse_names(text: str | None) -> list[str] | None:
-    """``"a,b"`` -> ``["a", "b"]``; None stays None."""
+    """``"a,b"`` -> ``["a", "b"]``; None stays None. Commas inside brackets belong to a method id.
+
+    Examples
+    --------
+    >>> parse_names("lqg, ltr[form=delayed,q=10]")
+    ['lqg', 'ltr[form=delayed,q=10]']
+    """
     if text is None:
         return None
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    return list(dict.fromkeys(names))
+    names, depth, current = [], 0, ""
+    for char in text:
+        depth += (char == "[") - (char == "]")
+        if char == "," and depth <= 0:
+            names.append(current.strip())
+            current = ""
+        else:
+            current += char
+    names.append(current.strip())
+    return list(dict.fromkeys(n for n in names if n))
 
 
 # --------------------------------------------------------------------------- planning
@@ -259,7 +285,7 @@ def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = No
                         raise type(exc)(f"parameter {exc.field} of method {method.name!r} on problem "
                                         f"{problem!r}" + (f" in suite {suite!r}" if suite else ""),
                                         exc.reason) from None
-                    mid = _method_id(method.name, resolved, defaults)
+                    mid = labelled_id(method, resolved, defaults)
                     for seed in method_seeds:
                         cell = Cell(problem, method.name, resolved, int(seed), mid)
                         cells.setdefault(cell.id, cell)
@@ -334,8 +360,12 @@ def resolve(method: Any, problem: "str | Problem", overrides: Mapping[str, Any] 
     return method.resolve(problem_settings(problem, method), overrides)
 
 
-def _method_id(name: str, params: Mapping[str, Any], defaults: Mapping[str, Any]) -> str:
-    return method_id(name, params, defaults)
+def labelled_id(method: Any, params: Mapping[str, Any], defaults: Mapping[str, Any]) -> str:
+    """A row's method id: ``name[k=v,...]`` with every parameter that differs from ``defaults``, and the
+    parameters of the method's grid and series split at any value, so that no row of a sweep is unlabelled
+    (``ltr[q=10]``, ``h2hinf-lmi[m_d_factor=1.25]``, ``rl-search[b=0]``)."""
+    always = set(method.grid) | set(method.series.split_by)
+    return method_id(method.name, params, {k: v for k, v in defaults.items() if k not in always})
 
 
 # --------------------------------------------------------------------------- one cell
@@ -453,8 +483,21 @@ def run_cell(cell: Cell, isolate: bool = True) -> dict[str, Any]:
     Returns
     -------
     dict
-        A row in the `bench.harness.store` format (without ``command``).
+        A row in the `bench.harness.store` format (without ``command``). The warnings raised while the
+        cell ran (in this process and in a model-free method's own) are its ``warnings`` column, not
+        printed; a library's convergence warning is also appended to ``solver_status``.
     """
+    with capture_warnings() as log:
+        row = _compute(cell, isolate, log)
+    row["warnings"] = log.to_list()
+    note = convergence_note(row["warnings"])
+    if note:
+        row["solver_status"] = f"{row['solver_status']}; {note}" if row.get("solver_status") else note
+    return row
+
+
+def _compute(cell: Cell, isolate: bool, log: WarningLog) -> dict[str, Any]:
+    """`run_cell` without the warnings capture; an isolated method's warnings are added to ``log``."""
     row = base_row(cell)
     try:
         problem = problem_registry.get(cell.problem)
@@ -479,10 +522,16 @@ def run_cell(cell: Cell, isolate: bool = True) -> dict[str, Any]:
         else:  # in a separate process that never sees the problem (bench.harness.isolation)
             env = make_environment(problem, spec)
             told = absolute_target(method, problem, params)  # a relative target, stated as a number
-            synthesis = (run_isolated(method, env, told, cell.seed).synthesis if isolate
-                         else method.synthesize(env, told, cell.seed))
+            if isolate:
+                isolated = run_isolated(method, env, told, cell.seed)
+                log.extend(isolated.warnings)
+                synthesis = isolated.synthesis
+            else:
+                synthesis = method.synthesize(env, told, cell.seed)
     except Exception as exc:  # noqa: BLE001 - a failing method is a failed row, not a crashed run
         report = exc.report if isinstance(exc, IsolatedMethodError) else None
+        if isinstance(exc, IsolatedMethodError):
+            log.extend(exc.warnings)
         row.update(status="failed", error=report.describe() if report else format_error(exc),
                    solver_status=f"raised {report.name if report else type(exc).__name__}",
                    synthesis_time=time.perf_counter() - t0, **_usage_columns(env), **collect())
@@ -532,13 +581,15 @@ def score_columns(problem: Any, controller: Controller, support_levels: Any = No
 # --------------------------------------------------------------------------- a run
 @dataclass
 class RunResult:
-    """What `run` did: the selected cells, how many were already stored, and status counts."""
+    """What `run` did: the selected cells, how many were already stored, how many another run was computing
+    (``held``: owner description -> cells, `bench.harness.store.Claimed`), and status counts."""
 
     cells: list[Cell]
     already_stored: int = 0
     ran: int = 0
     counts: dict[str, int] = field(default_factory=dict)
     interrupted: bool = False
+    held: dict[str, int] = field(default_factory=dict)
 
 
 def select(cells: Sequence[Cell], store: "Store", *, force: bool = False,  # noqa: F821
@@ -552,11 +603,49 @@ def select(cells: Sequence[Cell], store: "Store", *, force: bool = False,  # noq
     return [c for c in cells if c.id not in stored or c.id in redo]
 
 
+def replaced_statuses(force: bool, retry_failed: bool) -> tuple[str, ...]:
+    """The stored statuses a run recomputes: all with ``force``, failed and timed out with ``retry_failed``."""
+    return STATUSES if force else ("failed", "timeout") if retry_failed else ()
+
+
+def new_owner() -> str:
+    """A claim owner token unique to this run: ``HOST:PID:RANDOM``."""
+    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:12]}"
+
+
+@contextlib.contextmanager
+def _heartbeat(path: Any, owner: str) -> Iterator[None]:
+    """Renew ``owner``'s claims every `HEARTBEAT_S` seconds from a thread with its own connection."""
+    stop = threading.Event()
+
+    def beat() -> None:
+        try:
+            with Store(path) as store:
+                while not stop.wait(HEARTBEAT_S):
+                    store.touch(owner)
+        except Exception:  # noqa: BLE001 - a claim that is not renewed only goes stale
+            pass
+
+    thread = threading.Thread(target=beat, name="lqgbench-heartbeat", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(5)
+
+
 def run(cells: Sequence[Cell], store: "Store", executor: "Executor", *, force: bool = False,  # noqa: F821
         retry_failed: bool = False, command: str | None = None,
         on_row: Callable[[dict[str, Any]], None] | None = None,
+        on_start: Callable[[Cell], None] | None = None,
+        on_claimed: Callable[[list[Cell], RunResult], None] | None = None,
         cell_fn: Callable[[Cell], dict[str, Any]] = run_cell) -> RunResult:
     """Compute the cells not stored yet and write each row as soon as it finishes.
+
+    The cells to compute are claimed in the store first (`bench.harness.store.Store.claim`), so that
+    a second run on the same file computes none of them; each row is written together with the
+    release of its claim, and the remaining claims are released when the run ends, however it ends.
 
     Parameters
     ----------
@@ -572,6 +661,11 @@ def run(cells: Sequence[Cell], store: "Store", executor: "Executor", *, force: b
         Recorded in each row's ``command`` column.
     on_row : callable, optional
         Called with each stored row (progress display).
+    on_start : callable, optional
+        Called with each cell as it starts, where the executor can tell.
+    on_claimed : callable, optional
+        Called once with the cells this run will compute and the `RunResult` so far (``already_stored``,
+        ``held``), before any cell runs.
     cell_fn : callable
         The per-cell function (tests substitute their own; must be picklable for process executors).
 
@@ -579,20 +673,32 @@ def run(cells: Sequence[Cell], store: "Store", executor: "Executor", *, force: b
     -------
     RunResult
     """
-    todo = select(cells, store, force=force, retry_failed=retry_failed)
-    result = RunResult(cells=list(cells), already_stored=len(cells) - len(todo))
-    rows: Iterator[dict[str, Any]] = executor.run(todo, cell_fn)
+    candidates = select(cells, store, force=force, retry_failed=retry_failed)
+    owner = new_owner()
+    claimed = store.claim([c.id for c in candidates], owner, replace=replaced_statuses(force, retry_failed))
+    mine = set(claimed.cell_ids)
+    todo = [c for c in candidates if c.id in mine]
+    result = RunResult(cells=list(cells), already_stored=len(cells) - len(candidates), held=dict(claimed.held))
+    result.already_stored += len(candidates) - len(todo) - sum(claimed.held.values())  # stored meanwhile
     try:
-        for row in rows:
-            if command is not None:
-                row["command"] = command
-            store.write(row)
-            result.ran += 1
-            result.counts[row["status"]] = result.counts.get(row["status"], 0) + 1
-            if on_row is not None:
-                on_row(row)
+        if on_claimed is not None:
+            on_claimed(todo, result)
+        with _heartbeat(store.path, owner):
+            rows: Iterator[dict[str, Any]] = executor.run(todo, cell_fn, on_start=on_start)
+            try:
+                for row in rows:
+                    if command is not None:
+                        row["command"] = command
+                    store.write(row, release=owner)
+                    result.ran += 1
+                    result.counts[row["status"]] = result.counts.get(row["status"], 0) + 1
+                    if on_row is not None:
+                        on_row(row)
+            finally:
+                close = getattr(rows, "close", None)
+                if close is not None:
+                    close()  # stop the executor's workers, also on KeyboardInterrupt
     finally:
-        close = getattr(rows, "close", None)
-        if close is not None:
-            close()  # stop the executor's workers, also on KeyboardInterrupt
+        with contextlib.suppress(LqgBenchError):  # unreleased claims go stale on their own
+            store.release(owner)
     return result

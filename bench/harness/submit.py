@@ -482,6 +482,7 @@ def _write(rows: list[dict[str, Any]], db: str | Path, command: str | None) -> l
         for row in rows:
             row["command"] = command
     with Store(db) as store:
+        store.check()  # never add rows to a damaged file
         store.write_many(rows)
         stored = {r["cell_id"]: r for r in store.rows(cell_ids=[r["cell_id"] for r in rows])}
     return [stored[r["cell_id"]] for r in rows]
