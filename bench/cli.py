@@ -360,6 +360,9 @@ def cmd_rescore(args: argparse.Namespace, argv: Sequence[str]) -> int:
           f"{result.rows_changed} changed (per column: {changed})", file=sys.stderr)
     for reason, n in sorted(result.skipped.items()):
         print(f"  not rescored: {n} rows, {reason}", file=sys.stderr)
+    if result.relabelled:
+        print(f"  {result.relabelled} rows were given their full method id (grid parameters at their defaults "
+              f"included)", file=sys.stderr)
     if result.references_refreshed:
         print(f"  of those, {result.references_refreshed} had their problem's LQG reference brought up to date",
               file=sys.stderr)
@@ -373,8 +376,11 @@ def cmd_export(args: argparse.Namespace, argv: Sequence[str]) -> int:
     if args.out in (None, "-"):
         export(rows, args.format, sys.stdout)
     else:
-        with open(args.out, "w", encoding="utf-8", newline="") as fh:
-            n = export(rows, args.format, fh)
+        try:
+            with open(args.out, "w", encoding="utf-8", newline="") as fh:
+                n = export(rows, args.format, fh)
+        except OSError as exc:
+            raise InvalidDataError("--out", f"cannot write {args.out} ({exc.strerror or exc})") from None
         print(f"wrote {n} rows to {args.out}", file=sys.stderr)
     return 0
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import methods
 import problems
 from bench import Controller, score
 from bench.cli import main
@@ -190,3 +191,15 @@ def test_a_failing_support_score_keeps_the_nominal_scores(monkeypatch):
     out = runner_module.score_columns(p, lqg_solution(p).controller, 0.2)
     assert out["status"] == "ok" and out["cost"] == score(p, lqg_solution(p).controller).cost
     assert out["cost_expected"] is None and "quadrature broke" in out["support_certificate"]
+
+
+def test_rescore_gives_rows_stored_with_a_bare_id_their_full_method_id(tmp_path):
+    params = runner_module.resolve(methods.get("ltr"), "doyle")  # what a run stores: every parameter
+    rows = [runner_module.run_cell(runner_module.Cell("doyle", "ltr", params, 0, "ltr")),
+            runner_module.run_cell(runner_module.Cell("doyle", "t-none", {}, 0))]  # not a registered method
+    assert rows[0]["method_id"] == "ltr" and rows[1]["status"] == "failed"
+    with Store(tmp_path / "r.sqlite") as store:
+        store.write_many(rows)
+        result = rescore(store)
+        ids = {r["method"]: r["method_id"] for r in store.rows()}
+    assert ids == {"ltr": "ltr[form=delayed,q=10]", "t-none": "t-none"} and result.relabelled == 1

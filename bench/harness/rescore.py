@@ -5,7 +5,9 @@ Every row that holds a controller scored exactly (``estimated`` not True) is sco
 scores decide), the problem's reference columns, ``score_time`` and ``scorer_version`` are replaced,
 and everything the method produced (controller, synthesis facts, ``info``, provenance, ``command``) is
 kept. Rows without a scored controller keep everything but the problem's reference columns, which are
-brought up to the current scorer too. Rows are written back in transactions of `CHUNK` rows, so an interrupted rescore leaves every
+brought up to the current scorer too. Every row's ``method_id`` becomes the one a run gives its cell
+today (`bench.harness.runner.current_method_id`: rows stored before grid parameters labelled every
+row get their full label). Rows are written back in transactions of `CHUNK` rows, so an interrupted rescore leaves every
 row either as it was or fully rescored.
 """
 
@@ -20,6 +22,7 @@ import methods as method_registry
 import problems as problem_registry
 from bench.harness.runner import (
     SUPPORT_COLUMNS,
+    current_method_id,
     format_error,
     reference_columns,
     score_columns,
@@ -54,10 +57,13 @@ class RescoreResult:
     references_refreshed : int
         Of those, rows whose problem reference columns (``lqg_cost``, ``lqg_m_d``, ``problem_order``)
         were brought up to the current scorer.
+    relabelled : int
+        Rows (rescored or not) whose ``method_id`` was brought up to date.
     """
 
     rescored: int = 0
     references_refreshed: int = 0
+    relabelled: int = 0
     changed: Counter = field(default_factory=Counter)
     rows_changed: int = 0
     skipped: Counter = field(default_factory=Counter)
@@ -136,15 +142,21 @@ def rescore(store: Store, *, problems: Iterable[str] | None = None, methods: Ite
         if isinstance(problem, Exception):
             result.skipped[f"problem {name!r} does not load ({format_error(problem, frames=0)})"] += 1
             continue
+        label = current_method_id(row)
+        relabel = label is not None and label != row.get("method_id")
+        if relabel:
+            row = {**row, "method_id": label}
+            result.relabelled += 1
         unscored = ("no controller stored" if not row.get("controller") else
                     "scored by simulation (a policy), not by the exact scorer" if row.get("estimated") else None)
         if unscored is not None:
             # Nothing to score, but the problem's reference (LQG cost and margin) is the current scorer's.
             result.skipped[unscored] += 1
             reference = reference_columns(problem)
-            if any(not _same(row.get(k), v) for k, v in reference.items()):
+            stale = any(not _same(row.get(k), v) for k, v in reference.items())
+            if stale or relabel:
                 pending.append({**row, **reference})
-                result.references_refreshed += 1
+                result.references_refreshed += stale
             if len(pending) >= CHUNK:
                 store.write_many(pending)
                 pending.clear()

@@ -360,6 +360,18 @@ def resolve(method: Any, problem: "str | Problem", overrides: Mapping[str, Any] 
     return method.resolve(problem_settings(problem, method), overrides)
 
 
+def current_method_id(row: Mapping[str, Any]) -> str | None:
+    """The method id `plan` gives a stored row's cell today (`labelled_id` against the method's defaults on
+    the row's problem), or None for a row whose method is not registered or is a submitted controller."""
+    if row.get("access") == "external" or row.get("method") not in method_registry.names():
+        return None
+    try:
+        method = method_registry.get(row["method"])
+        return labelled_id(method, row.get("params") or {}, method.resolve(problem_settings(row["problem"], method)))
+    except Exception:  # noqa: BLE001 - a row of a problem or parameter that no longer exists keeps its id
+        return None
+
+
 def labelled_id(method: Any, params: Mapping[str, Any], defaults: Mapping[str, Any]) -> str:
     """A row's method id: ``name[k=v,...]`` with every parameter that differs from ``defaults``, and the
     parameters of the method's grid and series split at any value, so that no row of a sweep is unlabelled
