@@ -240,10 +240,9 @@ def cmd_list(args: argparse.Namespace, argv: Sequence[str]) -> int:
             stored = store.count()
     out = ["Problems (states/inputs/outputs):"]
     for name in problems.names():
-        p = problems.get(name)
-        out.append(f"  {name:<18} {p.n_states}/{p.n_inputs}/{p.n_outputs}  {p.title}  "
-                   f"[{problems.registry().source(name)}]")
-        for scope, values in p.settings.items():  # what the problem sets for the methods (Problem.settings)
+        n, m, p, title = problems.describe(name)  # the COMPleib plants are described without posing them
+        out.append(f"  {name:<18} {n}/{m}/{p}  {title}  [{problems.registry().source(name)}]")
+        for scope, values in problems.settings(name).items():  # what it sets for the methods (Problem.settings)
             where = "every method declaring it" if scope == "*" else scope
             out.extend(f"      sets {key} = {value!r}  [{where}]" for key, value in values.items())
     out.append("")

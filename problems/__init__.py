@@ -51,6 +51,22 @@ def settings(name: str) -> dict[str, dict[str, Any]]:
     return {} if problem is None else {scope: dict(values) for scope, values in problem.settings.items()}
 
 
+def describe(name: str) -> tuple[int, int, int, str]:
+    """``(n_states, n_inputs, n_outputs, title)`` of problem ``name``, without posing a lazily declared
+    problem whose module can describe it (the COMPleib plants: their sizes are read from the data file).
+
+    Raises
+    ------
+    bench.kernel.errors.UnknownNameError
+        If no problem has that name.
+    """
+    quick = _REGISTRY.summary(name)
+    if quick is not None:
+        return quick
+    problem = get(name)
+    return problem.n_states, problem.n_inputs, problem.n_outputs, problem.title
+
+
 def names() -> list[str]:
     """Names of all available problems (built-in and plugin), sorted."""
     return _REGISTRY.names()
@@ -66,4 +82,4 @@ def registry() -> Registry[Problem]:
     return _REGISTRY
 
 
-__all__ = ["ContinuousOrigin", "Problem", "broken", "get", "names", "registry", "settings", "zoh"]
+__all__ = ["ContinuousOrigin", "Problem", "broken", "describe", "get", "names", "registry", "settings", "zoh"]

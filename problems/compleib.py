@@ -274,7 +274,7 @@ def _pose(name: str) -> tuple[Problem, Posing]:
         try:
             problem = Problem(
                 name=name, A=Ad, B=Bd, Bw=Bw, C=C, Q=Q, R=R, W=W, V=V, N=N, S=S, Ts=Ts,
-                title=f"COMPleib {name}: order {n}, {_count(B2.shape[1], 'input')}, {_count(C.shape[0], 'output')}",
+                title=_title(plant),
                 citation=_CITATION, origin=origin, reference={},
                 notes="Posed by the rule of problems.compleib (the same for every COMPleib plant); "
                       f"regularisations: {Posing(Ts, omega, omega_from, eps_R, eps_V, eps_W, eps_Q).regularisations()}.")
@@ -328,10 +328,25 @@ def problem_factories() -> dict[str, Any]:
     return {name: (lambda name=name: pose(name)) for name in NAMES if name not in NOT_POSED}
 
 
+def problem_summaries() -> dict[str, Any]:
+    """``{name: zero-argument callable}`` giving ``(n_states, n_inputs, n_outputs, title)`` of each posed plant
+    from its data file, without posing it (``bench list``)."""
+    def summary(name: str) -> tuple[int, int, int, str]:
+        plant = load(name)
+        return plant.n_states, plant.B2.shape[1], plant.C.shape[0], _title(plant)
+    return {name: (lambda name=name: summary(name)) for name in NAMES if name not in NOT_POSED}
+
+
+def _title(plant: ContinuousPlant) -> str:
+    """The problem's title: ``"COMPleib AC1: order 5, 3 inputs, 3 outputs"``."""
+    return (f"COMPleib {plant.name}: order {plant.n_states}, {_count(plant.B2.shape[1], 'input')}, "
+            f"{_count(plant.C.shape[0], 'output')}")
+
+
 def _count(k: int, noun: str) -> str:
     """``"1 input"``, ``"3 inputs"``."""
     return f"{k} {noun}" if k == 1 else f"{k} {noun}s"
 
 
 __all__ = ["EPS", "NAMES", "NOT_POSED", "SMALL_ORDER", "ContinuousPlant", "Posing", "load", "pose", "posing",
-           "problem_factories", "sample_time", "small_names"]
+           "problem_factories", "problem_summaries", "sample_time", "small_names"]

@@ -45,10 +45,10 @@ def test_run_prints_table_and_resumes(db, capsys):
     assert "1 of the stored cells failed or timed out and are not rerun (add --retry-failed" in err
     assert "== doyle" in out and "J/J_LQG" in out
     assert max(map(len, out.splitlines())) <= report.TERMINAL_WIDTH
-    rc, out, _ = _run(capsys, "show", "--db", str(db), "--columns", "cost,n")
-    assert "137316" in out  # the verified LQG cost of Doyle's example
     lines = [ln for ln in out.splitlines() if ln.startswith("t-unstable")]
     assert len(lines) == 1 and " 1 " in lines[0] and "0/1" in lines[0]  # one failed, zero stable
+    rc, out, _ = _run(capsys, "show", "--db", str(db), "--columns", "cost,n")
+    assert "137316" in out  # the verified LQG cost of Doyle's example
 
 
 def test_usage_errors_exit_2_with_the_field(capsys, tmp_path):

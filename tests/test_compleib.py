@@ -171,3 +171,15 @@ def test_frontier_targets_are_relative_to_the_plant():
     assert disk_margin_target(p, 1.3, 1.5) == 1.3
     with pytest.raises(Exception, match="m_d_factor"):
         disk_margin_target(p, 0.0, 1.0)
+
+
+def test_describe_gives_the_posed_sizes_and_title_without_posing():
+    import problems
+
+    for name in ("AC1", "HE1", "DIS1"):
+        problems.registry().reset()
+        n, m, p, title = problems.describe(name)
+        assert problems.registry().built(name) is None  # described from the data file, not posed
+        posed = problems.get(name)
+        assert (n, m, p, title) == (posed.n_states, posed.n_inputs, posed.n_outputs, posed.title)
+    assert problems.describe("doyle")[:3] == (2, 1, 1)  # an eagerly built problem describes itself

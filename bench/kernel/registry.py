@@ -2,7 +2,9 @@
 
 Built-ins are the modules of a package that define a module-level ``ENTRY`` attribute, or
 ``ENTRIES``, a mapping of names to zero-argument callables for a family of entries built on first
-use (so listing names builds nothing: the COMPleib plants are sampled only when asked for);
+use (so listing names builds nothing: the COMPleib plants are sampled only when asked for), with
+an optional ``SUMMARIES`` mapping the same names to cheap zero-argument callables that describe an
+entry without building it (`Registry.summary`);
 plugins are entry points of a group (``lqgbench.methods``, ``lqgbench.problems``) whose
 object is either the entry itself or a zero-argument callable returning it. A plugin that
 fails to import or build becomes a `Broken` record that ``list`` shows with its error.
@@ -43,9 +45,11 @@ def _natural_key(name: str) -> list[Any]:
 
 @dataclass(frozen=True)
 class _Lazy:
-    """An entry known by name and built by ``factory()`` on first `Registry.get`."""
+    """An entry known by name and built by ``factory()`` on first `Registry.get`; ``summary()``, if given,
+    describes it without building it."""
 
     factory: Callable[[], Any]
+    summary: Callable[[], Any] | None = None
 
 
 class Registry(Generic[T]):
@@ -100,8 +104,9 @@ class Registry(Generic[T]):
             obj = load()
             if builtin:
                 if hasattr(obj, "ENTRIES"):
+                    summaries = getattr(obj, "SUMMARIES", {})
                     for name, factory in obj.ENTRIES.items():
-                        self._insert(entries, str(name), _Lazy(factory), source)
+                        self._insert(entries, str(name), _Lazy(factory, summaries.get(name)), source)
                     return
                 if not hasattr(obj, "ENTRY"):
                     return  # a helper module, not an entry
@@ -156,6 +161,21 @@ class Registry(Generic[T]):
         if name in entries:
             return None if isinstance(entries[name], _Lazy) else entries[name]
         return self.get(name)
+
+    def summary(self, name: str) -> Any | None:
+        """What the ``SUMMARIES`` callable of a lazily declared entry not built yet says about it, or None
+        (no summary declared, the entry is built already, or the summary failed). Unknown names raise as
+        in `get`."""
+        entries = self._load()
+        if name not in entries:
+            self.get(name)
+        entry = entries[name]
+        if not isinstance(entry, _Lazy) or entry.summary is None:
+            return None
+        try:
+            return entry.summary()
+        except Exception:  # noqa: BLE001 - the caller builds the entry instead, which reports the error
+            return None
 
     def source(self, name: str) -> str:
         """Module or plugin that defined ``name``."""
