@@ -9,18 +9,19 @@ choice of ``python -m bench run``)::
         name: ClassVar[str]
         def __init__(self, *, jobs: int | None = None, timeout: float | None = None,
                      address: str | None = None) -> None: ...
-        def run(self, cells: Sequence[Cell], run_cell: Callable[[Cell], dict]) -> Iterator[dict]: ...
+        def run(self, cells: Sequence[Cell], run_cell: Callable[[Cell], dict], *,
+                on_start: Callable[[Cell], None] | None = None) -> Iterator[dict]: ...
 
 ``run`` yields one row (a dict in the `bench.harness.store` format, with ``cell_id``) per cell, in any
 order, as soon as each finishes. ``run_cell`` is `bench.harness.runner.run_cell`, a picklable top-level
 function, so an executor only has to ship ``(run_cell, cell)`` somewhere and bring the row back;
 it never writes the store (the parent does). A cell stopped by the per-cell ``timeout`` must
-still yield a row: `bench.harness.runner.timeout_row`. ``run`` must clean up its workers when the
-generator is closed early (``close()`` is called on Ctrl-C).
+still yield a row: `bench.harness.runner.timeout_row`. ``on_start``, when given, is called in the
+thread iterating ``run`` with a cell when the executor knows that cell has started running (the
+progress line shows the current cells); an executor that cannot know does not call it. ``run`` must
+clean up its workers when the generator is closed early (``close()`` is called on Ctrl-C).
 
-A new executor is a subclass plus ``@register``; e.g. a Dask one submits
-``client.submit(run_cell, cell, pure=False)`` for each cell and yields results from
-``distributed.as_completed``. ``address`` is passed through from ``--address``.
+A new executor is a subclass plus ``@register``; ``address`` is passed through from ``--address``.
 
 Built-ins
 ---------
@@ -35,6 +36,11 @@ Built-ins
     one-time import warm-up, as for ``local``) is enforced with
     ``SIGALRM`` where available, which interrupts Python code but not a long call inside a C
     extension.
+``dask``
+    One task per cell on an existing Dask distributed cluster (``address``). On the worker the
+    cell runs in a child interpreter of the worker process (`bench.harness.cell_process`, kept for
+    the next cell), killed at ``timeout`` for a ``"timeout"`` row; a cell whose worker dies is run
+    again by the scheduler, or yields a ``"failed"`` row naming the lost worker (`DaskExecutor`).
 """
 
 from __future__ import annotations
@@ -42,13 +48,16 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
+import queue
 import signal
 import threading
 import time
+import uuid
 from collections import deque
 from multiprocessing.connection import wait
 from typing import Any, Callable, ClassVar, Iterator, Sequence
 
+from bench.harness.cell_process import run_in_child
 from bench.harness.runner import (
     Cell,
     CellTimeout,
@@ -77,8 +86,9 @@ class Executor:
         self.timeout = timeout
         self.address = address
 
-    def run(self, cells: Sequence[Cell], run_cell: RunCell) -> Iterator[Row]:
-        """Yield the row of every cell as it finishes."""
+    def run(self, cells: Sequence[Cell], run_cell: RunCell, *,
+            on_start: Callable[[Cell], None] | None = None) -> Iterator[Row]:
+        """Yield the row of every cell as it finishes; call ``on_start(cell)`` when a cell starts running."""
         raise NotImplementedError
 
     def describe(self) -> str:
@@ -301,46 +311,108 @@ class LocalExecutor(Executor):
 
 
 # --------------------------------------------------------------------------- dask
+#: Topic prefix of the events a Dask task logs when its cell starts (one topic per run).
+_START_TOPIC = "lqgbench-cell-started"
+
+
+def _dask_task(run_cell: RunCell, cell: Cell, timeout: float | None, topic: str | None) -> Row:
+    """What a Dask worker runs for one cell: the cell in the worker process's child
+    (`bench.harness.cell_process`), killed at ``timeout``; ``topic``: where to log the cell's start."""
+
+    def started() -> None:
+        with contextlib.suppress(Exception):  # no worker (a test calling this directly): no event
+            from distributed import get_worker
+
+            get_worker().log_event(topic, cell.id)
+
+    return run_in_child(run_cell, cell, timeout, startup_s=STARTUP_S, on_start=started if topic else None)
+
+
+def _lost_worker_row(cell: Cell, exc: BaseException) -> Row:
+    """The failed row of a cell the scheduler gave up because its workers died (``distributed.KilledWorker``)."""
+    worker = getattr(getattr(exc, "last_worker", None), "address", "unknown")
+    allowed = getattr(exc, "allowed_failures", None)
+    tries = f" after {allowed + 1} attempt{'s' if allowed else ''}" if isinstance(allowed, int) else ""
+    return failed_row(cell, f"lost Dask worker {worker}: it died while running this cell, and the scheduler gave "
+                            f"the cell up{tries} (KilledWorker; distributed.scheduler.allowed-failures)")
+
+
 @register
 class DaskExecutor(Executor):
     """Cells on an existing Dask distributed cluster (``--executor dask --address tcp://HOST:PORT``).
 
-    Each cell is one task, ``client.submit(run_cell, cell, pure=False)``; rows come back to this
-    process as tasks finish (``distributed.as_completed``) and the parent writes the store, so
-    resume works exactly as with ``local``. Workers must import this repository's packages (start
-    ``dask worker`` from the repository root or with it on ``PYTHONPATH``; docs/cluster.md). A
-    task that raises (e.g. its worker died) yields a ``"failed"`` row. ``timeout`` is not
-    enforced on the cluster: a running task cannot be interrupted from the parent, so a
-    ``--timeout`` is reported by `describe` as ignored. Closing the generator early (Ctrl-C)
-    cancels the tasks not yet finished and closes the client; the cluster keeps running.
+    Each cell is one task (``client.submit(..., pure=False)``); rows come back to this process as
+    tasks finish and the parent writes the store, so resume works exactly as with ``local``. Workers
+    must import this repository's packages (start ``dask worker`` from the repository root or with it
+    on ``PYTHONPATH``; docs/cluster.md).
+
+    On the worker, the task runs the cell in a child interpreter of the worker process
+    (`bench.harness.cell_process`: one per worker thread, started once, its imports not counted in
+    the cell's time), which is killed at ``timeout`` and gives a ``"timeout"`` row; the next cell
+    gets a new child. Without a timeout the cell still runs in the child. A worker that dies
+    mid-cell (its child exits with it) makes the scheduler run the task again elsewhere, up to
+    ``distributed.scheduler.allowed-failures`` times; the row is then the rerun's, and past that
+    limit a ``"failed"`` row naming the lost worker. Exactly one row is yielded per cell.
+
+    ``on_start`` is called (in this thread) when a task reports from its worker that its cell
+    started, once per cell; it may come after other cells' rows, never after the cell's own.
+    Closing the generator early (Ctrl-C) cancels the tasks not yet finished and closes the client;
+    the cluster keeps running (a cell already running goes on until it ends or times out).
     """
 
     name: ClassVar[str] = "dask"
 
-    def run(self, cells: Sequence[Cell], run_cell: RunCell) -> Iterator[Row]:
+    def run(self, cells: Sequence[Cell], run_cell: RunCell, *,
+            on_start: Callable[[Cell], None] | None = None) -> Iterator[Row]:
         if not self.address:
             raise InvalidDataError("--address", "the dask executor needs the scheduler address, e.g. "
                                                 "--address tcp://127.0.0.1:8786")
         if not cells:
             return
-        from distributed import Client, as_completed
+        from distributed import Client, KilledWorker
 
         client = Client(self.address, timeout="30s")
-        futures: dict[Any, Cell] = {}
+        events: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        topic = f"{_START_TOPIC}-{uuid.uuid4().hex}" if on_start is not None else None
+        futures: dict[Any, tuple[Any, Cell]] = {}  # by task key, until its row is yielded
         try:
-            futures = {client.submit(run_cell, cell, pure=False): cell for cell in cells}
-            for future in as_completed(list(futures)):
-                cell = futures.pop(future)
+            if topic is not None:
+                client.subscribe_topic(topic, lambda event: events.put(("started", event[1])))
+            for cell in cells:
+                future = client.submit(_dask_task, run_cell, cell, self.timeout, topic, pure=False)
+                futures[future.key] = (future, cell)
+                future.add_done_callback(lambda f: events.put(("done", f.key)))
+            running = {cell.id: cell for cell in cells}  # cells whose row is not yielded yet
+            started: set[str] = set()
+            while futures:
+                try:
+                    kind, key = events.get(timeout=1.0)  # a timeout, so that Ctrl-C is seen promptly
+                except queue.Empty:
+                    continue
+                if kind == "started":
+                    if on_start is not None and key in running and key not in started:
+                        started.add(key)
+                        on_start(running[key])
+                    continue
+                if key not in futures:
+                    continue
+                future, cell = futures.pop(key)
                 try:
                     row = future.result()
+                except KilledWorker as exc:
+                    row = _lost_worker_row(cell, exc)
                 except Exception as exc:  # noqa: BLE001 - a task's failure becomes its row
                     row = failed_row(cell, f"dask task failed: {type(exc).__name__}: {exc}")
+                running.pop(cell.id, None)
                 yield row
         finally:
             if futures:
-                client.cancel(list(futures))
+                client.cancel([future for future, _ in futures.values()])
+            if topic is not None:
+                with contextlib.suppress(Exception):
+                    client.unsubscribe_topic(topic)
             client.close()
 
     def describe(self) -> str:
-        note = "; --timeout is not enforced on the cluster" if self.timeout is not None else ""
-        return f"dask executor (scheduler {self.address}{note})"
+        limit = f"; --timeout {self.timeout:g} s per cell on the workers" if self.timeout is not None else ""
+        return f"dask executor (scheduler {self.address}{limit})"
