@@ -41,7 +41,7 @@ def test_example_trains_scores_and_stores_its_agent(capsys, tmp_path):
     assert set(rows) == {"ars-agent-linear", "ars-agent"}
     assert rows["ars-agent"]["info"]["spaces"] == "normalised"
     # `show` lists both, the estimated one marked as such
-    listing = show(list(rows.values()))
+    listing = show(list(rows.values()), width=None)  # unwrapped: one line per method id
     lines = {ln.split()[0]: ln for ln in listing.splitlines() if ln.startswith("ars-agent")}
     assert set(lines) == {"ars-agent-linear[iterations=3,order=2]", "ars-agent[iterations=3,order=2,umax=0.1]"}
     assert "≈" in lines["ars-agent[iterations=3,order=2,umax=0.1]"]

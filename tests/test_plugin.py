@@ -76,7 +76,7 @@ def test_example_plugin_lists_runs_and_reports(site, tmp_path):
     assert rep[0] == 0, rep[2]
     text = out.read_text()
     assert "### first-order — First-order unstable plant (example plugin)" in text
-    assert "| lqr-observer[speed=0.25] † |" in text and "| lqr-observer † |" in text
+    assert "| lqr-observer[speed=0.25] † |" in text and "| lqr-observer[speed=0.5] † |" in text  # default labelled
     assert "†: a plugin method" in text
 
 

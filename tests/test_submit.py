@@ -26,7 +26,13 @@ from bench.kernel.errors import InvalidDataError
 from bench.kernel.lqg_solution import lqg_solution
 from bench.report.document import write_report
 from bench.report.export import export_text
-from bench.report.tables import ESTIMATE_NOTE, problem_table, show, table_headers
+from bench.report.tables import (
+    ESTIMATE_NOTE,
+    REPORT_COLUMNS,
+    problem_table,
+    show,
+    table_headers,
+)
 from bench.toolkit.estimated_margins import LinearBatchPolicy, estimate_margins
 from bench.toolkit.scales import lqg_scales
 
@@ -262,13 +268,15 @@ def test_a_nonlinear_policy_is_listed_with_its_interval_and_estimated_margins(ag
     assert math.isnan(row["m_d"]) and math.isnan(row["alpha"])  # no disk margin is estimated
     assert row["info"]["simulation"]["episodes"] == 8 and row["info"]["spaces"] == "raw"
 
-    rc, listing, _ = _run(capsys, "show", "--db", str(db))
+    rc, listing, _ = _run(capsys, "show", "--db", str(db), "--columns", "cost,gain_margins,delay", "--format", "md")
     assert rc == 0
-    line = next(ln for ln in listing.splitlines() if ln.startswith("sat-agent"))
+    line = next(ln for ln in listing.splitlines() if ln.startswith("| sat-agent"))
     lo, hi = row["cost_ci_low"], row["cost_ci_high"]
     assert f"≈{row['cost']:.6g} [{lo:.4g}, {hi:.4g}]" in line
-    assert "[≤ 0.01, ≥ 10]" in line and line.rstrip().endswith("≥ 10")
+    assert "[≤ 0.01, ≥ 10]" in line and line.rstrip().endswith("≥ 10 |")
     assert ESTIMATE_NOTE in listing
+    rc, text, _ = _run(capsys, "show", "--db", str(db))  # the terminal's table: 4 digits, wrapped notes
+    assert rc == 0 and f"≈{row['cost_ratio']:.4g} [" in text and max(map(len, text.splitlines())) <= 100
     # the export carries the same marks (estimated, bounds) for every number that is a bound
     record = json.loads(export_text([row], "jsonl"))
     assert record["estimated"] is True and record["bounds"]["gain_margin_high"] == ">="
@@ -291,7 +299,7 @@ def test_an_unstable_policy_is_stored_as_unstable_with_no_margins(agents, tmp_pa
     for key in ("m_d", "alpha", "gain_margin_low", "gain_margin_high", "phase_margin_deg", "cost_ci_low"):
         assert math.isnan(row[key]), key
     assert row["delay_margin_steps"] is None and row["bounds"] == {}
-    line = next(ln for ln in show([row]).splitlines() if ln.startswith("zero-agent"))
+    line = next(ln for ln in show([row], REPORT_COLUMNS, width=None).splitlines() if ln.startswith("zero-agent"))
     cells = line.split()
     assert cells[:4] == ["zero-agent", "‡", "1", "1"] and "0/1" in cells
     cells = cells[1:]  # n = 1, failed = 1, stable 0 of 1

@@ -74,7 +74,8 @@ class AgentProcess:
         self.process = subprocess.Popen([sys.executable, "-c", _BOOT], stdin=subprocess.PIPE,
                                         stdout=subprocess.PIPE, close_fds=True)
         self.channel = Channel(self.process.stdout, self.process.stdin, trusted=False)  # type: ignore[arg-type]
-        self.channel.send("hello", list(sys.path))
+        self.paths = list(sys.path)  # the agent imports methods from these (plugins, test modules)
+        self.channel.send("hello", self.paths)
 
     def alive(self) -> bool:
         """Whether the interpreter is still running."""
@@ -112,9 +113,9 @@ def _acquire() -> AgentProcess:
     with _LOCK:
         while _IDLE:
             agent = _IDLE.pop()
-            if agent.alive():
+            if agent.alive() and agent.paths == sys.path:
                 return agent
-            agent.kill()
+            agent.kill()  # dead, or started before this process's import path changed
     return AgentProcess()
 
 

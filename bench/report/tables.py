@@ -429,7 +429,8 @@ def show(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None, o
             parts.append(f"### {problem}" + (f" — {title}" if title else "") + f" ({len(prows)} rows)")
             parts.append(markdown_table(table_headers(prows, cols), problem_table(prows, cols)))
         else:
-            parts.append(f"== {problem}" + (f": {title}" if title else "") + f" ({len(prows)} rows)")
+            heading = f"== {problem}" + (f": {title}" if title else "") + f" ({len(prows)} rows)"
+            parts.append(textwrap.fill(heading, width, subsequent_indent="   ") if width else heading)
             parts.append(text_table(table_headers(prows, cols, short=True), problem_table(prows, cols, compact=True),
                                     width))
     note = estimated_note(rows)
