@@ -185,10 +185,14 @@ class Progress:
             return f"ETA {clock(elapsed / self.done * (self.total - self.done))}"
         now = time.monotonic()
         work, unknown = 0.0, 0
+        estimates: dict[tuple[str, str], float | None] = {}  # one estimate per method and problem
         for cell in self.cells:
             if cell.id in self._finished:
                 continue
-            estimate = self.estimator.seconds(cell.method, cell.problem)
+            key = (cell.method, cell.problem)
+            if key not in estimates:
+                estimates[key] = self.estimator.seconds(*key)
+            estimate = estimates[key]
             if estimate is None:
                 unknown += 1
                 continue
