@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from test_cli import _run
 from test_runner import REPO, harness_plugin, make_test_plugin  # noqa: F401 - fixture
 
 import problems
@@ -23,12 +24,6 @@ from bench.cli import EXIT_PIPE, main
 from bench.harness.store import Store, StoreError
 from bench.kernel.lqg_solution import lqg_solution
 from bench.report.tables import TERMINAL_WIDTH
-
-
-def _run(capsys, *argv: str) -> tuple[int, str, str]:
-    rc = main(list(argv))
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 @pytest.fixture

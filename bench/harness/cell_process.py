@@ -27,7 +27,6 @@ import atexit
 import os
 import select
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -35,17 +34,16 @@ from pathlib import Path
 from typing import Any, Callable
 
 from bench.harness.channel import Channel
+from bench.harness.child import ChildInterpreter
 from bench.harness.runner import Cell, failed_row, format_error, timeout_row, warm_up
 
 Row = dict[str, Any]
 
 _ROOT = str(Path(__file__).resolve().parents[2])
 _BOOT = f"import sys; sys.path.insert(0, {_ROOT!r}); from bench.harness.cell_process import main; main()"
-# Seconds an idle child is given to exit after its pipe closes, before it is killed.
-_EXIT_GRACE = 2.0
 
 
-class CellProcess:
+class CellProcess(ChildInterpreter):
     """One child interpreter that runs cells, and the pipe to it.
 
     Parameters
@@ -55,20 +53,14 @@ class CellProcess:
     """
 
     def __init__(self, startup_s: float) -> None:
-        self.process = subprocess.Popen([sys.executable, "-c", _BOOT], stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, close_fds=True)
-        self.channel = Channel(self.process.stdout, self.process.stdin, trusted=True)  # type: ignore[arg-type]
+        super().__init__(_BOOT, trusted=True)
         self.startup_s = startup_s
         self.started = time.monotonic()
         self.ready = False
         try:
-            self.channel.send("hello", list(sys.path))
+            self.channel.send("hello", self.paths)
         except OSError:  # it died at once; `wait_ready` reports it
             pass
-
-    def alive(self) -> bool:
-        """Whether the interpreter is still running."""
-        return self.process.poll() is None
 
     def readable(self, deadline: float | None) -> bool:
         """Wait until the child has written something (or closed its end), or until ``deadline``
@@ -97,27 +89,6 @@ class CellProcess:
         self.ready = True
         return None
 
-    def close(self) -> None:
-        """Close the pipe (the child exits), killing it if it does not exit promptly."""
-        self._close_streams()
-        try:
-            self.process.wait(timeout=_EXIT_GRACE)
-        except subprocess.TimeoutExpired:
-            self.kill()
-
-    def kill(self) -> None:
-        """Stop the child now (after a timeout: it may be mid-cell)."""
-        if self.alive():
-            self.process.kill()
-        self.process.wait()
-        self._close_streams()
-
-    def _close_streams(self) -> None:
-        for stream in (self.process.stdin, self.process.stdout):
-            try:
-                stream.close()  # type: ignore[union-attr]
-            except OSError:
-                pass
 
 
 _IDLE: list[CellProcess] = []

@@ -18,22 +18,20 @@ from __future__ import annotations
 
 import atexit
 import pickle
-import subprocess
 import sys
 import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from bench.harness.channel import Channel, ErrorReport, Ref, RefusedObjectError
+from bench.harness.channel import ErrorReport, Ref, RefusedObjectError
+from bench.harness.child import ChildInterpreter
 from bench.kernel.errors import MethodError
 from bench.toolkit.environment import Environment, Usage
 from bench.toolkit.method import Method, Synthesis
 
 _ROOT = str(Path(__file__).resolve().parents[2])
 _BOOT = f"import sys; sys.path.insert(0, {_ROOT!r}); from bench.harness.agent import main; main()"
-# Seconds an agent is given to exit after its pipe closes, before it is killed.
-_EXIT_GRACE = 2.0
 
 
 class IsolatedMethodError(MethodError):
@@ -67,42 +65,12 @@ class IsolatedResult:
     warnings: tuple[dict[str, Any], ...] = ()
 
 
-class AgentProcess:
-    """One agent interpreter and the channel to it."""
+class AgentProcess(ChildInterpreter):
+    """One agent interpreter and the channel to it (what it sends back is checked: `Channel` untrusted)."""
 
     def __init__(self) -> None:
-        self.process = subprocess.Popen([sys.executable, "-c", _BOOT], stdin=subprocess.PIPE,
-                                        stdout=subprocess.PIPE, close_fds=True)
-        self.channel = Channel(self.process.stdout, self.process.stdin, trusted=False)  # type: ignore[arg-type]
-        self.paths = list(sys.path)  # the agent imports methods from these (plugins, test modules)
+        super().__init__(_BOOT, trusted=False)
         self.channel.send("hello", self.paths)
-
-    def alive(self) -> bool:
-        """Whether the interpreter is still running."""
-        return self.process.poll() is None
-
-    def close(self) -> None:
-        """Close the pipe (the agent exits), killing it if it does not exit promptly."""
-        for stream in (self.process.stdin, self.process.stdout):
-            try:
-                stream.close()  # type: ignore[union-attr]
-            except OSError:
-                pass
-        try:
-            self.process.wait(timeout=_EXIT_GRACE)
-        except subprocess.TimeoutExpired:
-            self.kill()
-
-    def kill(self) -> None:
-        """Stop the agent now (after a timeout or an interruption: it may be mid-computation)."""
-        if self.alive():
-            self.process.kill()
-        self.process.wait()
-        for stream in (self.process.stdin, self.process.stdout):
-            try:
-                stream.close()  # type: ignore[union-attr]
-            except OSError:
-                pass
 
 
 _IDLE: list[AgentProcess] = []
