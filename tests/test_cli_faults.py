@@ -229,3 +229,18 @@ def test_a_killed_run_leaves_claims_that_the_next_run_takes_over(tmp_path):
     assert again.returncode == 0 and "being computed by another run" not in err
     with Store(db, readonly=True) as store:
         assert store.count() == 4 and store.claims() == {}
+
+
+def test_a_table_of_long_ids_and_tiny_spreads_still_fits():
+    """Method ids longer than the table leaves them, and stds far below the means' precision (the
+    quick suite's rl-robust rows on spinning-satellite)."""
+    from bench.report.tables import show
+
+    base = {"problem": "doyle", "method": "rl-robust", "status": "ok", "stable": True, "lqg_cost": 1.0,
+            "params": {}, "origin": "built-in"}
+    rows = [dict(base, method_id=f"rl-robust[m_d_factor={f},oracle=exact,probe_period=64]", seed=s,
+                 cost_ratio=1.003 + 1.4e-4 * s, m_d=2.644 + 5e-4 * s, disk_phase_margin_deg=48.56 + 7.2e-3 * s,
+                 synthesis_time=61.0 + 15 * s) for f in (1.1, 1.25) for s in (0, 1)]
+    text = show(rows)
+    assert max(map(len, text.splitlines())) <= TERMINAL_WIDTH
+    assert "1.003 ± 0.0001" in text and "68.5 ± 11" in text  # 4 significant digits, stds to 1 (whole above 10)

@@ -163,8 +163,8 @@ class Group:
 
     @property
     def digits(self) -> tuple[int, int]:
-        """Significant digits of a mean and of its std (fewer in the terminal)."""
-        return (4, 2) if self.compact else (6, 3)
+        """Significant digits of a mean and of its std (4 and 1 in the terminal, 6 and 3 in the report)."""
+        return (4, 1) if self.compact else (6, 3)
 
     def stat(self, key: str, digits: int | None = None, rows: Sequence[dict[str, Any]] | None = None) -> str:
         d, sd = self.digits
@@ -307,7 +307,7 @@ def problem_table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None 
                   compact: bool = False) -> list[list[str]]:
     """The body of one problem's table: one list of cells per method id (see `table_headers`).
 
-    ``compact`` writes means with 4 significant digits and stds with 2 (the terminal)."""
+    ``compact`` writes means with 4 significant digits and stds with 1 (the terminal)."""
     cols = columns_of(columns, rows)
     return [[c.cell(Group(group, compact)) for c in cols] for group in groups_of(rows)]
 
@@ -358,13 +358,13 @@ def text_table(headers: Sequence[str], body: Sequence[Sequence[str]], width: int
     """A plain aligned table for the terminal.
 
     ``width``: the widest line wanted; where the table is wider, the first column (the method ids) wraps
-    onto continuation lines, down to 16 characters (a table whose other columns alone are too wide keeps
+    onto continuation lines, down to 12 characters (a table whose other columns alone are too wide keeps
     its width)."""
     widths = [max(len(str(h)), *(len(str(r[i])) for r in body)) if body else len(str(h))
               for i, h in enumerate(headers)]
     if width is not None and body and sum(widths) + 2 * (len(widths) - 1) > width:
         rest = sum(widths[1:]) + 2 * (len(widths) - 1)
-        widths[0] = max(16, len(str(headers[0])), width - rest)
+        widths[0] = max(12, len(str(headers[0])), width - rest)
 
     def line(cells: Sequence[str]) -> str:
         return "  ".join(str(c).ljust(w) for c, w in zip(cells, widths)).rstrip()
