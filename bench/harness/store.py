@@ -271,16 +271,18 @@ class Store:
     def _open_readonly(self) -> set[str]:
         """Connect read-only (``mode=ro``); where SQLite cannot create the WAL index beside a file it may not
         write (a read-only folder), open it as immutable instead, which needs neither. Returns the tables."""
-        base = f"file:{urllib.parse.quote(str(self.path.resolve()))}"
-        for query in ("?mode=ro", "?mode=ro&immutable=1"):
-            self._conn = sqlite3.connect(base + query, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
-            try:
-                return {r[0] for r in self._conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-            except sqlite3.OperationalError as exc:
-                if "readonly" not in str(exc).lower() or "immutable" in query:
-                    raise
-                self._conn.close()
-        raise AssertionError("unreachable")
+        base = f"file:{urllib.parse.quote(str(self.path.resolve()))}?mode=ro"
+        try:
+            return self._connect_readonly(base)
+        except sqlite3.OperationalError as exc:
+            if "readonly" not in str(exc).lower():
+                raise
+            self.close()
+        return self._connect_readonly(base + "&immutable=1")
+
+    def _connect_readonly(self, uri: str) -> set[str]:
+        self._conn = sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+        return {r[0] for r in self._conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
 
     def _error(self, exc: sqlite3.DatabaseError) -> StoreError:
         text = str(exc)
