@@ -125,22 +125,19 @@ def _plan(args: argparse.Namespace) -> list[runner.Cell]:
     return cells
 
 
-def _stored_statuses(args: argparse.Namespace) -> dict[str, str]:
-    """cell id -> status of the rows in --db (empty when the file does not exist yet)."""
-    if not Path(args.db).is_file():
-        return {}
-    with _store(args, readonly=True) as store:
-        return {cid: status for status in STATUSES for cid in store.cell_ids((status,))}
+def _stored_statuses(store: Store) -> dict[str, str]:
+    """cell id -> status of the rows in ``store``."""
+    return {cid: status for status in STATUSES for cid in store.cell_ids((status,))}
 
 
 def _dry_run(args: argparse.Namespace, cells: Sequence[runner.Cell]) -> int:
-    stored = _stored_statuses(args)
-    redo = set(runner.replaced_statuses(args.force, args.retry_failed))
-    todo = [c for c in cells if c.id not in stored or stored[c.id] in redo]
+    stored: dict[str, str] = {}
     claimed: dict[str, str] = {}
+    todo = list(cells)
     if Path(args.db).is_file():
         with _store(args, readonly=True) as store:
-            claimed = store.claims()
+            stored, claimed = _stored_statuses(store), store.claims()
+            todo = runner.select(cells, store, force=args.force, retry_failed=args.retry_failed)
     print(f"{len(cells)} cells selected, {len(cells) - len(todo)} already stored, {len(todo)} would run"
           f" (dry run: nothing computed; results file {args.db})", file=sys.stderr)
     body = [[c.problem, c.method_id, str(c.seed),
@@ -166,9 +163,9 @@ def cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     timeout = None if args.timeout == 0 else args.timeout
     executor_name = args.executor or ("serial" if args.jobs == 1 else "local")
     executor = make_executor(executor_name, jobs=args.jobs, timeout=timeout, address=args.address)
-    stored = _stored_statuses(args)
     progress = Progress(0, enabled=False)
     with _store(args) as store:
+        stored = _stored_statuses(store)
 
         def claimed(todo: list[runner.Cell], so_far: runner.RunResult) -> None:
             nonlocal progress

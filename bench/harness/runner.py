@@ -685,13 +685,13 @@ def run(cells: Sequence[Cell], store: "Store", executor: "Executor", *, force: b
     -------
     RunResult
     """
-    candidates = select(cells, store, force=force, retry_failed=retry_failed)
-    owner = new_owner()
-    claimed = store.claim([c.id for c in candidates], owner, replace=replaced_statuses(force, retry_failed))
+    owner = new_owner()  # the claim selects the cells as `select` does, in the same transaction
+    claimed = store.claim([c.id for c in cells], owner, replace=replaced_statuses(force, retry_failed))
     mine = set(claimed.cell_ids)
-    todo = [c for c in candidates if c.id in mine]
-    result = RunResult(cells=list(cells), already_stored=len(cells) - len(candidates), held=dict(claimed.held))
-    result.already_stored += len(candidates) - len(todo) - sum(claimed.held.values())  # stored meanwhile
+    todo = [c for c in cells if c.id in mine]
+    unique = len({c.id for c in cells})
+    result = RunResult(cells=list(cells), already_stored=unique - len(todo) - sum(claimed.held.values()),
+                       held=dict(claimed.held))
     try:
         if on_claimed is not None:
             on_claimed(todo, result)
