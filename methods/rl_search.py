@@ -20,7 +20,11 @@ Algorithm (Venkataraman & Seiler, Algorithm 1, vectorised across initialisations
    draws. Their first step size is ``1e-2 |theta| / |grad|`` (one percent of the policy), and
    ``scale`` is ignored (there is no box).
 2. Step all surviving chains together ``n_steps`` times (``theta`` may leave ``H``):
-   ``fixed``: ``theta <- theta - step * P grad`` (the seed's rule for ``scale=none``, ``P = I``;
+   ``seed``: Algorithm 1 as printed, ``theta <- theta - step * grad`` with a fixed ``step`` on the
+   plain gradient (``scale`` is ignored), no step is ever undone, and only the final chains are
+   candidates in step 3 (the seed prints no step size; the `paper-seed` suites take the authors'
+   published values, docs/rl-search.md).
+   ``fixed``: ``theta <- theta - step * P grad`` (``P = I`` for ``scale=none``;
    ``scale=box``, the default, uses ``P = diag(w / max w)^2`` with ``w`` the box widths, i.e.
    plain steps in box-normalised coordinates, which Doyle's badly scaled ``theta`` needs).
    ``backtracking`` (default): each chain keeps its own step size ``eta_i`` (initially ``step``);
@@ -36,8 +40,8 @@ Algorithm (Venkataraman & Seiler, Algorithm 1, vectorised across initialisations
    the `_POLISH_CHAINS` best chains by `_POLISH_ITERATIONS` L-BFGS iterations on the same exact
    cost and gradient: gradient steps alone stop short of their optimum (flexible, ``support``,
    ``b = 0.4``: the expected cost spread 1.8% over seeds 0-4 after 1000 steps, 0.15% polished).
-3. Return the best policy seen, as Algorithm 1 does: the final chains and the starting draws are
-   ranked together by their expected cost on one evaluation set (a fresh draw; the fixed nodes in
+3. Return the best policy seen, as Algorithm 1 does: the final chains and the starting draws
+   (``step_rule=seed``: the final chains only) are ranked together by their expected cost on one evaluation set (a fresh draw; the fixed nodes in
    ``quadrature`` and ``support`` modes), among policies whose nominal loop is stable (if none
    stabilises every plant of that set: the fewest destabilised plants, then the lowest mean cost over
    the others, reported in ``info``). So the result is never worse on that set than the best
@@ -91,7 +95,7 @@ _ANNEAL_N_STEPS = 500
 _START_SCALE = 1e-3
 _FIRST_STEP = 1e-2
 _PERTURBATIONS = ("episode", "quadrature", "support", "disk", "step")
-_RULES = ("fixed", "backtracking")
+_RULES = ("seed", "fixed", "backtracking")
 
 
 class RlSearch(ModelFreeMethod):
@@ -105,7 +109,8 @@ class RlSearch(ModelFreeMethod):
         "n_init": Param(10000, "initial policies drawn uniformly in the box (N_ri)", low=1),
         "n_steps": Param(100, "gradient steps per chain (N_ga; 0: pure random search)", low=0),
         "step": Param(1e-6, "step size (backtracking: initial per-chain step)", low=0.0, low_open=True),
-        "step_rule": Param("backtracking", "fixed step, or backtracking (accept if lower)",
+        "step_rule": Param("backtracking", "seed (Algorithm 1 as printed), fixed step, or backtracking "
+                                           "(accept if lower)",
                            choices=_RULES),
         "n_pert": Param(10, "perturbed plants per evaluation (quadrature, support: points per channel)", low=1),
         "perturbation": Param("episode", "model of Delta (rl-search.md)",
@@ -145,7 +150,8 @@ class RlSearch(ModelFreeMethod):
         # Diagonal preconditioner: 'box' steps in coordinates normalised by the box widths
         # (theta_k / w_k), 'none' is the seed's plain gradient step (and the only one without a box).
         precond = np.ones(par.n_theta)
-        if box is not None and params["scale"] == "box":
+        seed_rule = params["step_rule"] == "seed"
+        if box is not None and params["scale"] == "box" and not seed_rule:
             width = np.where(box[1] > box[0], box[1] - box[0], 1.0)
             precond = (width / width.max()) ** 2
         rng = np.random.default_rng(seed)
@@ -177,6 +183,7 @@ class RlSearch(ModelFreeMethod):
             if sampler.random and it > 0:
                 draw = sampler.draw()
                 J, g = objective(theta, True, draw)
+            if sampler.random and it > 0 and not seed_rule:
                 # A new plant the chain no longer stabilises shows its last step went too far
                 # towards the edge of the support: undo that step (the restoring force that keeps
                 # the margins out), and halve the chain's step size.
@@ -188,7 +195,8 @@ class RlSearch(ModelFreeMethod):
                     reverted += int(back.sum())
             live = np.isfinite(J)
             trial = theta - eta[:, None] * (precond * g)
-            if params["step_rule"] == "fixed":
+            if params["step_rule"] in ("fixed", "seed"):
+                previous = np.where(live[:, None], theta, previous)
                 theta = np.where(live[:, None], trial, theta)
                 accepted += int(live.sum())
                 if not sampler.random:
@@ -221,7 +229,7 @@ class RlSearch(ModelFreeMethod):
 
         # The final chains and the starting draws are ranked together on one evaluation set, so the
         # result is never worse on it than the best draw the search started from.
-        candidates = np.vstack([theta, starts])
+        candidates = theta if seed_rule else np.vstack([theta, starts])
         unstable, mean_ok, nominal_ok = _rank(env, par, candidates, sampler.draw())
         order = np.lexsort((mean_ok, unstable))
         if not nominal_ok[order[0]]:

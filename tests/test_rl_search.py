@@ -145,3 +145,15 @@ def test_support_mode_is_stable_over_the_whole_support():
     # The training objective (10-point Gauss-Lobatto) is the exact expectation to 1e-3 relative.
     assert syn.info["objective"] == pytest.approx(s.cost_expected, rel=1e-3)
     assert syn.info["dense_support_checked"] > 0 and syn.info["polish_calls"] > 0
+
+
+def test_seed_rule_is_algorithm_1_as_printed():
+    # step_rule=seed: a fixed step on the plain gradient (scale has no effect), no step undone after a
+    # fresh draw destabilises a chain, and only the final chains are candidates.
+    over = dict(b=0.2, n_init=1000, n_steps=20, step=1e-10)
+    seed_box = _run("doyle", seed=3, step_rule="seed", scale="box", **over)[2]
+    seed_plain = _run("doyle", seed=3, step_rule="seed", scale="none", **over)[2]
+    assert seed_box.info["theta"] == seed_plain.info["theta"]
+    assert seed_box.info["reverted_steps"] == 0 and not seed_box.info["best_is_start"]
+    fixed = _run("doyle", seed=3, step_rule="fixed", scale="none", **over)[2]
+    assert fixed.info["reverted_steps"] > 0  # the same search under "fixed" does undo steps

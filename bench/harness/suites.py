@@ -10,6 +10,10 @@ Built-in suites
 ``quick``
     Every problem but the COMPleib plants (plugins included) x every method, each method's default
     grid, seeds 0-1 (the default of ``run``).
+``paper-seed``, ``paper-seed-doyle``, ``paper-seed-flexible``
+    The paper suite's sampled searches under Algorithm 1 as printed (``step_rule=seed``; step sizes
+    1e-10 on Doyle and 1 on the flexible system, from the authors' published code, since the seed
+    prints none), beside ``lqg``.
 ``compleib-small``, ``compleib``
     The COMPleib plants (`problems.compleib`) of order <= 20, or all posed ones, x every method at its
     default grid, seed 0. A method that cannot run on a plant (`Method.supports`) stores a
@@ -87,6 +91,26 @@ _PAPER_FLEXIBLE = (
     SuiteEntry(problems=("flexible",), methods=("lqg",), seeds=(0,), use_grid=False),
 )
 
+# Algorithm 1 as printed (``step_rule=seed``: a fixed step on the plain gradient, no step undone, the
+# final chains only), episode perturbations. The seed prints no step size: these are the ones in the
+# authors' published MATLAB code (github.com/kumaa001/RLRobustness: ``Opt.StepSize`` in
+# Doyle/Sec3C_DoylesExampleInputPert.m and Moore/Sec4_MooresExample.m).
+_SEED_STEP = {"doyle": 1e-10, "flexible": 1.0}
+_PAPER_SEED_DOYLE = (
+    SuiteEntry(problems=("doyle",), methods=("rl-search",),
+               params={"b": _B_LEVELS, "n_init": (30000,), "n_steps": (100,), "step_rule": ("seed",),
+                       "step": (_SEED_STEP["doyle"],)},
+               seeds=tuple(range(20)), use_grid=False),
+    SuiteEntry(problems=("doyle",), methods=("lqg",), seeds=(0,), use_grid=False),
+)
+_PAPER_SEED_FLEXIBLE = (
+    SuiteEntry(problems=("flexible",), methods=("rl-search",),
+               params={"b": _B_LEVELS, "n_init": (10000,), "n_steps": (1000,), "step_rule": ("seed",),
+                       "step": (_SEED_STEP["flexible"],)},
+               seeds=tuple(range(25)), use_grid=False),
+    SuiteEntry(problems=("flexible",), methods=("lqg",), seeds=(0,), use_grid=False),
+)
+
 _COMPLEIB_SMALL = (SuiteEntry(problems=compleib.small_names(), seeds=(0,)),)
 _COMPLEIB = (SuiteEntry(problems=tuple(n for n in compleib.NAMES if n not in compleib.NOT_POSED), seeds=(0,)),)
 
@@ -97,6 +121,12 @@ SUITES: dict[str, Suite] = {
                             "whole support) and lqg, doyle (20+5 seeds) and flexible (25+5 seeds)", _PAPER_DOYLE + _PAPER_FLEXIBLE),
     "paper-doyle": Suite("paper-doyle", "the paper suite, Doyle's example only", _PAPER_DOYLE),
     "paper-flexible": Suite("paper-flexible", "the paper suite, the flexible system only", _PAPER_FLEXIBLE),
+    "paper-seed": Suite("paper-seed", "the paper suite's sampled searches under the seed's rule as printed "
+                                      "(step_rule=seed, the authors' step sizes), doyle and flexible",
+                        _PAPER_SEED_DOYLE + _PAPER_SEED_FLEXIBLE),
+    "paper-seed-doyle": Suite("paper-seed-doyle", "the paper-seed suite, Doyle's example only", _PAPER_SEED_DOYLE),
+    "paper-seed-flexible": Suite("paper-seed-flexible", "the paper-seed suite, the flexible system only",
+                                 _PAPER_SEED_FLEXIBLE),
     "compleib-small": Suite("compleib-small", f"the COMPleib plants of order <= {compleib.SMALL_ORDER} x every method "
                                               "at its default grid, seed 0", _COMPLEIB_SMALL),
     "compleib": Suite("compleib", "every posed COMPleib plant x every method at its default grid, seed 0 "
