@@ -48,6 +48,7 @@ from bench.harness.rescore import rescore
 from bench.harness.store import DEFAULT_PATH, STATUSES, Store
 from bench.kernel.errors import InvalidDataError, LqgBenchError, UnknownNameError
 from bench.kernel.scoring import SCORER_VERSION
+from bench.report import doc_tables
 from bench.report.document import write_report
 from bench.report.export import export
 from bench.report.tables import (
@@ -336,8 +337,13 @@ def cmd_delete(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 def cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
     _require_db(args)
+    if args.section is not None:
+        table = doc_tables.get(args.section)  # an unknown name fails before the store is read
     with _store(args, readonly=True) as store:
         rows = store.rows()
+    if args.section is not None:
+        print(table.block(rows))
+        return 0
     try:
         out = write_report(rows, args.out, args.figures)
     except OSError as exc:
@@ -523,6 +529,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", parents=[common], help="regenerate the markdown report")
     rep.add_argument("--out", default=DEFAULT_REPORT, help=f"report file (default {DEFAULT_REPORT})")
     rep.add_argument("--figures", default=None, help="figures folder (default: figures/ next to --out)")
+    rep.add_argument("--section", default=None, metavar="NAME",
+                     help="print one of the documentation's tables to stdout instead (NAME: "
+                          + ", ".join(doc_tables.TABLES) + ")")
     rep.set_defaults(func=cmd_report)
 
     rsc = sub.add_parser("rescore", parents=[common, filters], help="score stored controllers again (current scorer)",

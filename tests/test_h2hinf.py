@@ -33,8 +33,9 @@ def test_largest_disk_margin():
     # The SDP's level is attained by a scored controller to 0.1% (certified). The regularised disk SDP
     # is singular (docs/baselines.md), so where Clarabel stops depends on its release: 2.1652, attained
     # 2.1654, with Clarabel 0.11.1; 2.1559 / 2.1562 with the earlier release this was first run on. It
-    # stays above 2.15 (both) and below 4.47, the bound on any controller's m_d on Doyle's plant.
-    assert 2.15 <= s.info["m_d_max_attained"] <= 4.47
+    # stays above 2.15 (both) and below 3.167, the bound on any LTI controller's m_d on Doyle's plant
+    # (tests/test_structured_frontier.py::test_infeasible_target_is_a_method_error).
+    assert 2.15 <= s.info["m_d_max_attained"] <= 3.167
     assert s.info["m_d_max"] <= s.info["m_d_max_attained"] * 1.001
     f = methods.get("h2hinf-lmi").synthesize(problems.get("flexible"), {"m_d": 1.1, "m_d_factor": 1.25, "form": "delayed"}, 0)
     assert math.isinf(f.info["m_d_max"])  # stable plant: K = 0 gives S_i = I

@@ -92,18 +92,27 @@ def test_flexible_frontier_feasible_and_monotone():
 
 
 def test_infeasible_target_is_a_method_error():
-    # No stabilising controller of any order reaches m_d = 5 on Doyle. S = 1/(1 + L) is analytic
-    # outside the unit disc, S(inf) = 1 (strictly proper loop) and S(p) = 0 at the unstable plant
-    # pole p = 1.1052. With g(zeta) = alpha (S(1/zeta) - 1/2), |g| <= 1 on the disc, the
-    # Schwarz-Pick lemma bounds the pseudo-hyperbolic distance of g(0) = alpha/2 and
-    # g(1/p) = -alpha/2 by 1/p: x = alpha/2 satisfies 2x/(1 + x^2) <= 1/p.
+    # No stabilising controller of any order reaches m_d = 3.5 on Doyle. S = 1/(1 + L) is analytic
+    # outside the unit disc, S(inf) = 1 (strictly proper loop), and S has a double zero at the plant's
+    # unstable double pole p = 1.1052. With G(zeta) = alpha (S(1/zeta) - 1/2), |G| <= 1 on the disc,
+    # G(0) = alpha/2, G(q) = -alpha/2 and G'(q) = 0 at q = 1/p. Schwarz-Pick bounds the pseudo-hyperbolic
+    # distance of G(0) and G(q) by q (one zero), and by q^2 when G'(q) = 0 (Dieudonne's lemma: compose
+    # with the disc automorphisms taking q and G(q) to 0, then Schwarz for a double zero).
+    # With x = alpha/2: 2x/(1 + x^2) <= q^k, k = 1 or 2 (docs/baselines.md).
     p = problems.get("doyle")
-    a = 1.0 / max(abs(np.linalg.eigvals(p.A)))
-    x = (1.0 - math.sqrt(1.0 - a * a)) / a
-    m_d_bound = (2.0 + 2.0 * x) / (2.0 - 2.0 * x)
-    assert 4.0 < m_d_bound < 5.0
-    with pytest.raises(MethodError, match="no start reached m_d >= 5"):
-        METHOD.synthesize(p, resolve(METHOD, "doyle", {"m_d": 5.0, "n_starts": 2}), 0)
+    poles = np.linalg.eigvals(p.A)
+    # a double pole (Jordan block) at e^Ts = 1.1052, as the seed prints the sampled plant (4 digits)
+    assert poles[0] == poles[1] and poles[0].real == pytest.approx(math.exp(p.Ts), abs=1e-4)
+    q = 1.0 / poles[0].real
+
+    def m_d_bound(k: int) -> float:
+        x = (1.0 - math.sqrt(1.0 - q ** (2 * k))) / q ** k
+        return (2.0 + 2.0 * x) / (2.0 - 2.0 * x)
+
+    assert m_d_bound(1) == pytest.approx(4.473, abs=1e-3)
+    assert m_d_bound(2) == pytest.approx(3.167, abs=1e-3)
+    with pytest.raises(MethodError, match="no start reached m_d >= 3.5"):
+        METHOD.synthesize(p, resolve(METHOD, "doyle", {"m_d": 3.5, "n_starts": 2}), 0)
 
 
 def test_a_start_whose_phase_one_stalls_below_target_still_reaches_it_in_the_rounds():

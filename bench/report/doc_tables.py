@@ -1,0 +1,497 @@
+"""Tables of the documentation pages, generated from stored rows.
+
+Each table in README.md and docs/*.md that shows results is a `DocTable`: a name, the rows it reads
+(``select``) and a pure function of those rows to markdown (``render``). In a page the table sits
+between two markers, and everything between them is generated::
+
+    <!-- generated: hinf-lmi-weights -->
+    ...
+    <!-- end generated -->
+
+`fill` rewrites the text between markers from rows; `stale_blocks` lists the blocks whose text differs
+from what the rows give. The pages' rows are the committed store ``docs/data/results.sqlite``
+(`DOCS_STORE`); ``python -m bench.report.doc_tables`` refreshes every page from it, and with
+``--check`` only reports the stale blocks (a test runs that check). ``python -m bench report
+--section NAME --db FILE`` prints one table from any store.
+
+Every block ends with its provenance: how many rows it reads, the commands that computed them (as
+stored with each row) and their git revisions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import statistics
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+from bench.harness.store import Store
+from bench.kernel.errors import UnknownNameError
+from bench.report.margin_tradeoff import matched_table, matched_targets
+from bench.report.series import is_point, reference_of
+from bench.report.tables import markdown_table
+from problems import compleib
+
+Row = dict[str, Any]
+
+#: The results store behind the documentation's tables, relative to the repository root.
+DOCS_STORE = "docs/data/results.sqlite"
+#: Pages (relative to the repository root) whose generated blocks `main` refreshes.
+PAGES = ("README.md", "docs/baselines.md", "docs/rl-search.md", "docs/rollouts.md")
+
+_BEGIN = re.compile(r"^<!-- generated: (?P<name>[a-z0-9-]+) -->$", re.M)
+_END = "<!-- end generated -->"
+
+
+@dataclass(frozen=True)
+class DocTable:
+    """One generated table.
+
+    Attributes
+    ----------
+    name : str
+        Marker name (``<!-- generated: NAME -->``) and ``--section`` name.
+    summary : str
+        One line: what the table shows.
+    select : callable
+        ``row -> bool``: the rows the table reads.
+    render : callable
+        ``rows -> str``: the markdown table of the selected rows (a pure function).
+    """
+
+    name: str
+    summary: str
+    select: Callable[[Row], bool]
+    render: Callable[[list[Row]], str]
+
+    def block(self, rows: Iterable[Row]) -> str:
+        """The table of the selected ``rows`` followed by its provenance line."""
+        chosen = [r for r in rows if self.select(r)]
+        if not chosen:
+            return f"No stored rows for `{self.name}` ({self.summary})."
+        return self.render(chosen).rstrip() + "\n\n" + provenance(chosen, self.name)
+
+
+def provenance(rows: Sequence[Row], name: str) -> str:
+    """``Rows: N, from `command` (k), ...; git revision abc1234 ...`` for the rows of table ``name``."""
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[str(r.get("command") or "unknown command")] = counts.get(str(r.get("command") or "unknown command"),
+                                                                        0) + 1
+    commands = "; ".join(f"`{c}`" + (f" ({n})" if len(counts) > 1 else "") for c, n in sorted(counts.items()))
+    revs = sorted({_short_rev(r.get("git_rev")) for r in rows})
+    dates = sorted(str(r["date"])[:10] for r in rows if r.get("date"))
+    when = f", computed {dates[0]}" + (f" to {dates[-1]}" if dates[-1] != dates[0] else "") if dates else ""
+    return (f"*Rows: {len(rows)}, from {commands}; git revision {', '.join(revs)}{when} "
+            f"(`python -m bench report --section {name} --db {DOCS_STORE}`).*")
+
+
+def _short_rev(rev: Any) -> str:
+    if not rev:
+        return "unknown"
+    text = str(rev)
+    dirty = text.endswith("+dirty")
+    return text[:7] + ("+dirty" if dirty else "")
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def _param(row: Row, name: str) -> Any:
+    return (row.get("params") or {}).get(name)
+
+
+def _info(row: Row, name: str) -> Any:
+    return (row.get("info") or {}).get(name)
+
+
+def _finite(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _g(value: float, digits: int = 4) -> str:
+    return f"{value:.{digits}g}" if _finite(value) else "—"
+
+
+def _mean_std(values: Sequence[float], digits: int = 4) -> str:
+    if not values:
+        return "—"
+    if len(values) == 1:
+        return _g(values[0], digits)
+    return f"{_g(statistics.fmean(values), digits)} ± {_g(statistics.stdev(values), 2)}"
+
+
+def _median(values: Sequence[float], digits: int = 4) -> str:
+    return _g(statistics.median(values), digits) if values else "—"
+
+
+def _value_key(value: Any) -> Any:
+    return (0, value) if isinstance(value, (int, float)) else (1, str(value))
+
+
+def _n3(value: float) -> str:
+    """Three significant digits, whole numbers written out from 1000 up (7210, not 7.21e+03)."""
+    return f"{value:.0f}" if 1e3 <= abs(value) < 1e9 else f"{value:.3g}"
+
+
+def _ratio_md(rows: Sequence[Row]) -> str:
+    """``J/J_LQG / m_d`` of one cell's row (3 significant digits), ``fail`` or ``unstable``."""
+    if not rows:
+        return "—"
+    row = rows[0]
+    if row.get("status") == "skipped":
+        return "skipped"
+    if row.get("status") != "ok":
+        return "fail"
+    if not is_point(row):
+        return "unstable"
+    return f"{_n3(row['cost_ratio'])}/{_n3(row['m_d'])}"
+
+
+def grid_table(rows: Sequence[Row], parameter: str, problems_: Sequence[str],
+               cell: Callable[[Sequence[Row]], str] = _ratio_md) -> str:
+    """Problems down, the values of ``parameter`` across, one ``cell`` per (problem, value)."""
+    values = sorted({_param(r, parameter) for r in rows}, key=_value_key)
+    body = []
+    for problem in problems_:
+        mine = [r for r in rows if r["problem"] == problem]
+        if mine:
+            body.append([problem] + [cell([r for r in mine if _param(r, parameter) == v]) for v in values])
+    return markdown_table(["problem"] + [f"{v:g}" if isinstance(v, float) else str(v) for v in values], body)
+
+
+def _is(method: str, problems_: Sequence[str] | None = None, **params: Any) -> Callable[[Row], bool]:
+    """A selector: rows of ``method`` (on ``problems_``) whose parameters equal ``params``."""
+    def select(row: Row) -> bool:
+        if row.get("method") != method or (problems_ is not None and row.get("problem") not in problems_):
+            return False
+        return all(_param(row, k) == v for k, v in params.items())
+    return select
+
+
+def _swept(method: str, problems_: Sequence[str], parameter: str, values: Sequence[Any],
+           **params: Any) -> Callable[[Row], bool]:
+    base = _is(method, problems_, **params)
+    return lambda row: base(row) and _param(row, parameter) in values
+
+
+# ------------------------------------------------------------------------------- model-based baselines
+_BASELINE_PROBLEMS = ("doyle", "flexible", "two-mass-spring", "boeing747-lateral", "distillation",
+                      "spinning-satellite")
+_HINF_WEIGHTS = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
+_H2HINF_TARGETS = (1.05, 1.1, 1.2, 1.4, 1.7, 2.0, 3.0)
+_FRONTIER_TARGETS = (1.05, 1.1, 1.2, 1.3, 1.4, 1.7, 2.0, 3.0, 5.0)
+
+
+def _youla_convergence(rows: Sequence[Row]) -> str:
+    """Targets down; ``youla-frontier`` at each ``n_basis``, then ``structured-frontier`` at each order."""
+    targets = sorted({_param(r, "m_d") for r in rows})
+    youla = sorted({_param(r, "n_basis") for r in rows if r["method"] == "youla-frontier"})
+    orders = sorted({_param(r, "order") for r in rows if r["method"] == "structured-frontier"})
+
+    def cost(cell: Sequence[Row]) -> str:
+        if not cell:
+            return "—"
+        r = cell[0]
+        if r.get("status") != "ok" or not is_point(r):
+            return "fail"
+        miss = r["m_d"] < _param(r, "m_d") * (1 - 1e-4)
+        return f"{r['cost_ratio']:.4g}" + (f" (m_d {r['m_d']:.3g})" if miss else "")
+
+    body = []
+    for t in targets:
+        at = [r for r in rows if _param(r, "m_d") == t]
+        body.append([f"m_d >= {t:g}"]
+                    + [cost([r for r in at if r["method"] == "youla-frontier" and _param(r, "n_basis") == n])
+                       for n in youla]
+                    + [cost([r for r in at if r["method"] == "structured-frontier" and _param(r, "order") == o])
+                       for o in orders])
+    headers = (["target"] + [f"youla n_basis = {n}" for n in youla]
+               + [f"structured-frontier order {o}" for o in orders])
+    return markdown_table(headers, body)
+
+
+def _matched(problem: str) -> Callable[[list[Row]], str]:
+    def render(rows: list[Row]) -> str:
+        targets = matched_targets(rows)
+        headers = [problem] + [f"m_d >= {f:g} m_d_LQG" if f is not None else f"m_d >= {m:.4g}"
+                               for f, m in zip(targets.factors or [None] * len(targets.levels), targets.levels)]
+        return markdown_table(headers, matched_table(rows, targets.levels))
+    return render
+
+
+# ------------------------------------------------------------------------------------ model-free search
+_PAPER_B = (0.0, 0.1, 0.2, 0.3, 0.4)
+
+
+def _gain_margin_high(row: Row) -> float:
+    value = row.get("gain_margin_high")
+    return float(value) if isinstance(value, (int, float)) else math.nan
+
+
+def _levels_of(rows: Sequence[Row]) -> list[tuple[tuple[str, str], float, list[Row]]]:
+    groups: dict[tuple[tuple[str, str], float], list[Row]] = {}
+    for r in rows:
+        search = (str(_param(r, "perturbation")), str(_param(r, "step_rule")))
+        groups.setdefault((search, float(_param(r, "b"))), []).append(r)
+    order = {"episode": 0, "support": 1}
+    return [(k[0], k[1], v) for k, v in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0][0], 2),
+                                                                               kv[0][0][1], kv[0][1]))]
+
+
+def trials_table(rows: Sequence[Row]) -> str:
+    """Per search configuration and level ``b``: the trials' cost and margins, how the search went, and
+    how the trials do over the whole perturbation set they trained against."""
+    body = []
+    for (mode, rule), b, group in _levels_of(rows):
+        good = [r for r in group if is_point(r)]
+        ratios = [float(r["cost_ratio"]) for r in good]
+        m_d = [float(r["m_d"]) for r in good]
+        failed = len(group) - len(good)
+        trials = f"{len(group)}" + (f" ({failed} failed or unstable)" if failed else "")
+        spread = f"{_mean_std(m_d)} ({_g(min(m_d))} .. {_g(max(m_d))})" if m_d else "—"
+        pm_small = sum(1 for r in good if _finite(r.get("phase_margin_deg")) and r["phase_margin_deg"] < 3)
+        starts = sum(1 for r in good if _info(r, "best_is_start"))
+        finite = [_info(r, "chains_finite_at_end") for r in good if _info(r, "chains_started") is not None]
+        started = [_info(r, "chains_started") for r in good if _info(r, "chains_started") is not None]
+        chains = f"{_median(finite, 6)} / {_median(started, 6)}" if started else "—"
+        support = "—"
+        expected = "—"
+        if b > 0:
+            stable = [r for r in good if r.get("stable_over_support") is True]
+            support = f"{len(stable)}/{len(group)}"
+            e = [float(r["cost_expected"]) / float(r["lqg_cost"]) for r in stable
+                 if _finite(r.get("cost_expected")) and _finite(r.get("lqg_cost"))]
+            expected = f"{_median(e)}; {_g(min(e))}" if e else "—"
+        seconds = [float(r["synthesis_time"]) + float(r.get("score_time") or 0.0) for r in group
+                   if _finite(r.get("synthesis_time"))]
+        body.append([mode, rule, f"{b:g}", trials, _mean_std(ratios), spread,
+                     _median([_gain_margin_high(r) for r in good]), str(pm_small), str(starts), chains, support,
+                     expected, _median(seconds, 2)])
+    headers = ["perturbation", "step rule", "b", "trials", "cost / J_LQG", "m_d mean ± std (min .. max)",
+               "upper GM (median)", "PM < 3 deg", "best is a starting draw",
+               "chains finite at end / started (median)", "stable over support",
+               "E[J]/J_LQG over support (median of stable; best)", "s per trial (median)"]
+    return markdown_table(headers, body)
+
+
+def paper_summary(rows: Sequence[Row]) -> str:
+    """The seed's sweep at a glance: per ``b``, the sampled search's cost and margin, how many trials
+    are stable over the whole support, and the knob's exact optimum (``perturbation=support``)."""
+    ref = reference_of(rows)
+    body = [["LQG (optimal)", "1", _g(ref.m_d, 5) if ref else "—", "—", "—", "—"]]
+    for b in sorted({float(_param(r, "b")) for r in rows if r["method"] == "rl-search"}):
+        at = [r for r in rows if r["method"] == "rl-search" and float(_param(r, "b")) == b]
+        sampled = [r for r in at if _param(r, "perturbation") == "episode" and is_point(r)]
+        support = [r for r in at if _param(r, "perturbation") == "support" and is_point(r)]
+        n_sampled = sum(1 for r in at if _param(r, "perturbation") == "episode")
+        stable = [r for r in sampled if r.get("stable_over_support") is True]
+        e = [float(r["cost_expected"]) / float(r["lqg_cost"]) for r in stable if _finite(r.get("cost_expected"))]
+        e_opt = [float(r["cost_expected"]) / float(r["lqg_cost"]) for r in support if _finite(r.get("cost_expected"))]
+        optimum = (f"{_median(e_opt)}, {_median([float(r['m_d']) for r in support])}" if b > 0 and e_opt else
+                   (f"{_median([float(r['cost_ratio']) for r in support])}, "
+                    f"{_median([float(r['m_d']) for r in support])}" if support else "—"))
+        body.append([f"{b:g}", _mean_std([float(r["cost_ratio"]) for r in sampled]),
+                     _mean_std([float(r["m_d"]) for r in sampled]),
+                     f"{len(stable)} / {n_sampled}" if b > 0 else "—", _median(e) if b > 0 else "—", optimum])
+    headers = ["b", "cost / J_LQG (mean ± std)", "disk gain margin m_d (mean ± std)",
+               "stable for every gain in [1-b, 1+b]", "E[J] / J_LQG over [1-b, 1+b] (median of those)",
+               "the knob's optimum: E[J] / J_LQG, m_d (`perturbation=support`, median)"]
+    return markdown_table(headers, body)
+
+
+def _paper(problem: str, **params: Any) -> Callable[[Row], bool]:
+    search = _is("rl-search", (problem,), **params)
+    return lambda row: search(row) or (row.get("method") == "lqg" and row.get("problem") == problem)
+
+
+def _search_rows(select: Callable[[Row], bool]) -> Callable[[Row], bool]:
+    return lambda row: select(row) and row.get("method") == "rl-search"
+
+
+def annealed_table(rows: Sequence[Row]) -> str:
+    """``rl-search`` from annealed chains (problems without a seed box) at each ``b``."""
+    body = []
+    for problem in sorted({r["problem"] for r in rows}):
+        for r in sorted((r for r in rows if r["problem"] == problem), key=lambda r: (float(_param(r, "b")),
+                                                                                     r["seed"])):
+            ok = is_point(r)
+            steps = _info(r, "annealing_steps")
+            body.append([problem, str(_info(r, "parametrisation") or "—"), f"{float(_param(r, 'b')):g}",
+                         str(r["seed"]), _g(r["cost_ratio"]) if ok else str(r["status"]),
+                         _g(r["m_d"]) if ok else "—", str(steps) if steps is not None else "—",
+                         _g(float(r.get("synthesis_time") or math.nan), 2)])
+    return markdown_table(["problem", "policy form", "b", "seed", "cost / J_LQG", "m_d", "annealing steps",
+                           "synthesis (s)"], body)
+
+
+def _compleib_search(rows: Sequence[Row]) -> str:
+    body = []
+    for b in sorted({float(_param(r, "b")) for r in rows}):
+        at = [r for r in rows if float(_param(r, "b")) == b]
+        good = [r for r in at if is_point(r)]
+        missing = sorted(r["problem"] for r in at if not is_point(r))
+        seconds = sum(float(r["synthesis_time"]) for r in at if _finite(r.get("synthesis_time")))
+        body.append([f"{b:g}", f"{len(good)} of {len(at)}" + (f" (not {', '.join(missing)})" if missing else ""),
+                     _median([float(r["cost_ratio"]) for r in good]), _median([float(r["m_d"]) for r in good]),
+                     f"{seconds:.0f}"])
+    return markdown_table(["b", "stabilising controllers", "cost / J_LQG (median)", "m_d (median)",
+                           "synthesis time, all plants (s)"], body)
+
+
+def _is_compleib(row: Row) -> bool:
+    return row.get("problem") in compleib.NAMES
+
+
+# -------------------------------------------------------------------------------------------- rollouts
+def rollout_table(rows: Sequence[Row]) -> str:
+    """Exact-gradient search against rollout-based search on the same problem, per budget and ``b``."""
+    groups: dict[tuple[str, float], list[Row]] = {}
+    for r in rows:
+        budget = (f"{r['method']}" if r["method"] == "rl-search"
+                  else f"{r['method']}, {_param(r, 'n_init')} inits x {_param(r, 'n_steps')} steps")
+        groups.setdefault((budget, float(_param(r, "b"))), []).append(r)
+    body = []
+    for (budget, b), group in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+        good = [r for r in group if is_point(r)]
+        ratios = [float(r["cost_ratio"]) for r in good]
+        # a rollout method uses environment steps; an exact-oracle method, policy-cost evaluations
+        steps = [float(r["oracle_steps"]) for r in group if _finite(r.get("oracle_steps")) and r["oracle_steps"] > 0]
+        evals = [float(r["evaluations"]) for r in group if _finite(r.get("evaluations"))]
+        used = (f"{_median(steps, 2)} steps" if steps else
+                f"{_median(evals, 2)} exact cost evaluations" if evals else "—")
+        seconds = [float(r["synthesis_time"]) for r in group if _finite(r.get("synthesis_time"))]
+        body.append([budget, f"{b:g}", f"{len(good)}/{len(group)}",
+                     f"{_mean_std(ratios)} ({_median(ratios)})", _mean_std([float(r['m_d']) for r in good]),
+                     used, _median(seconds, 2)])
+    return markdown_table(["method, budget", "b", "stable trials", "cost / J_LQG mean ± std (median)",
+                           "m_d mean ± std", "environment use per trial (median)", "s per trial (median)"], body)
+
+
+def _rollout_rows(row: Row) -> bool:
+    if row.get("problem") != "doyle" or row.get("seed") not in range(5):
+        return False
+    b = _param(row, "b")
+    if row.get("method") == "rl-search":
+        return b in (0.0, 0.4) and _param(row, "n_init") == 10000 and _param(row, "perturbation") == "episode" \
+            and _param(row, "step_rule") == "backtracking"
+    return row.get("method") == "rl-rollout" and b in (0.0, 0.4)
+
+
+# ------------------------------------------------------------------------------------------- registry
+def _tables() -> dict[str, DocTable]:
+    paper_doyle = dict(n_init=30000, n_steps=100)
+    paper_flexible = dict(n_init=10000, n_steps=1000)
+    tables = [
+        DocTable("paper-doyle-summary", "Doyle, the seed's sweep at its budget, and the knob's exact optimum",
+                 _paper("doyle", step_rule="backtracking", **paper_doyle), paper_summary),
+        DocTable("paper-doyle-trials", "Doyle, the paper suite's trials per level",
+                 _search_rows(_is("rl-search", ("doyle",), step_rule="backtracking", **paper_doyle)), trials_table),
+        DocTable("paper-flexible-trials", "the flexible system, the paper suite's trials per level",
+                 _search_rows(_is("rl-search", ("flexible",), step_rule="backtracking", **paper_flexible)),
+                 trials_table),
+        DocTable("paper-seed-doyle-trials", "Doyle, Algorithm 1 as printed beside the default search",
+                 lambda r: _is("rl-search", ("doyle",), perturbation="episode", **paper_doyle)(r),
+                 trials_table),
+        DocTable("paper-seed-flexible-trials", "the flexible system, Algorithm 1 as printed beside the default",
+                 lambda r: _is("rl-search", ("flexible",), perturbation="episode", **paper_flexible)(r),
+                 trials_table),
+        DocTable("rl-search-annealed", "rl-search from annealed chains on the problems without a search box",
+                 lambda r: (_is("rl-search", ("two-mass-spring", "boeing747-lateral", "distillation",
+                                               "spinning-satellite"), n_init=8, n_steps=500,
+                                step_rule="backtracking", perturbation="episode")(r)
+                            and _param(r, "b") in (0.0, 0.4)), annealed_table),
+        DocTable("rl-search-compleib", "rl-search on the COMPleib plants of order <= 20, per b",
+                 lambda r: r.get("method") == "rl-search" and _is_compleib(r) and r.get("status") != "skipped",
+                 _compleib_search),
+        DocTable("rollout-budgets", "exact gradients against rollouts on Doyle, seeds 0-4", _rollout_rows,
+                 rollout_table),
+        DocTable("hinf-lmi-weights", "hinf-lmi J/J_LQG / m_d against the weight, delayed form",
+                 _swept("hinf-lmi", _BASELINE_PROBLEMS[:4], "weight", _HINF_WEIGHTS, form="delayed"),
+                 lambda rows: grid_table(rows, "weight", _BASELINE_PROBLEMS)),
+        DocTable("h2hinf-lmi-targets", "h2hinf-lmi J/J_LQG / m_d against the absolute target m_d, delayed form",
+                 _swept("h2hinf-lmi", _BASELINE_PROBLEMS, "m_d", _H2HINF_TARGETS, form="delayed"),
+                 lambda rows: grid_table(rows, "m_d", _BASELINE_PROBLEMS)),
+        DocTable("structured-frontier-targets", "structured-frontier J/J_LQG / m_d against the target m_d",
+                 _swept("structured-frontier", ("doyle", "flexible"), "m_d", _FRONTIER_TARGETS, order=0),
+                 lambda rows: grid_table(rows, "m_d", ("doyle", "flexible"))),
+        DocTable("youla-convergence-doyle", "Doyle, J/J_LQG at m_d >= 1.2 and 1.4 against the discretisation",
+                 lambda r: (_swept("youla-frontier", ("doyle",), "m_d", (1.2, 1.4))(r)
+                            or _swept("structured-frontier", ("doyle",), "m_d", (1.2, 1.4))(r)
+                            and _param(r, "order") in (2, 3)),
+                 _youla_convergence),
+    ]
+    for problem in ("doyle", "flexible"):
+        tables.append(DocTable(f"matched-{problem}", f"{problem}: lowest J/J_LQG at matched disk gain margin",
+                               lambda r, p=problem: r.get("problem") == p,
+                               _matched(problem)))
+    return {t.name: t for t in tables}
+
+
+#: Every generated table, by name.
+TABLES: Mapping[str, DocTable] = _tables()
+
+
+def get(name: str) -> DocTable:
+    """The table called ``name`` (`UnknownNameError` lists the known ones)."""
+    if name not in TABLES:
+        raise UnknownNameError("section", name, list(TABLES))
+    return TABLES[name]
+
+
+def blocks(text: str) -> list[tuple[str, int, int]]:
+    """``(name, start, end)`` of each generated block of ``text``: the span between its two markers."""
+    found = []
+    for match in _BEGIN.finditer(text):
+        end = text.find(_END, match.end())
+        if end < 0:
+            raise ValueError(f"generated block {match['name']!r} has no {_END!r}")
+        found.append((match["name"], match.end(), end))
+    return found
+
+
+def fill(text: str, rows: Sequence[Row]) -> str:
+    """``text`` with every generated block rewritten from ``rows``."""
+    out, last = [], 0
+    for name, start, end in blocks(text):
+        out += [text[last:start], "\n", get(name).block(rows), "\n"]
+        last = end
+    return "".join(out) + text[last:]
+
+
+def stale_blocks(text: str, rows: Sequence[Row]) -> list[str]:
+    """Names of the blocks of ``text`` that differ from what ``rows`` generate."""
+    return [name for name, start, end in blocks(text)
+            if text[start:end].strip() != get(name).block(rows).strip()]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Refresh (or, with ``--check``, verify) the generated blocks of the pages in `PAGES`."""
+    # The store is opened here, at the edge; the functions above are pure.
+    ap = argparse.ArgumentParser(prog="python -m bench.report.doc_tables", description=main.__doc__)
+    ap.add_argument("--root", default=".", help="repository root (default: the current folder)")
+    ap.add_argument("--db", default=None, help=f"results store (default ROOT/{DOCS_STORE})")
+    ap.add_argument("--check", action="store_true", help="only list stale blocks; exit 1 if any")
+    args = ap.parse_args(argv)
+    root = Path(args.root)
+    rows = Store(args.db or root / DOCS_STORE, readonly=True).rows()
+    stale = []
+    for page in PAGES:
+        path = root / page
+        text = path.read_text(encoding="utf-8")
+        if args.check:
+            stale += [f"{page}: {name}" for name in stale_blocks(text, rows)]
+        else:
+            new = fill(text, rows)
+            if new != text:
+                path.write_text(new, encoding="utf-8")
+                print(f"updated {page}")
+    for line in stale:
+        print(f"stale: {line}", file=sys.stderr)
+    return 1 if stale else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
