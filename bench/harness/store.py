@@ -2,7 +2,7 @@
 
 Only the parent process writes. Each row is one ``INSERT OR REPLACE`` in its own transaction
 (``synchronous=FULL``), so a run killed at any moment (Ctrl-C, ``kill -9``) keeps every finished
-cell and never a half-written row; rerunning resumes by skipping the stored ``cell_id``s.
+cell and never a half-written row; rerunning resumes by skipping the stored ``cell_id``\\ s.
 
 Row format
 ----------

@@ -7,7 +7,7 @@ built-in ones; `render` and `write_report` take another tuple to add or replace 
     from bench.report.document import SECTIONS, write_report
 
     def my_section(rows, figures_dir):
-        return "## My section\n..."
+        return "## My section\\n..."
 
     write_report(rows, "out/results.md", sections=SECTIONS + (my_section,))
 

@@ -110,8 +110,8 @@ class Series:
 class Method:
     """Base class of every synthesis method. Subclass `ModelBasedMethod` or `ModelFreeMethod`.
 
-    Class attributes
-    ----------------
+    Attributes
+    ----------
     name : str
         Registry name, also the CLI filter (``--methods NAME``).
     access : {"model-based", "model-free"}
