@@ -320,6 +320,25 @@ class Store:
             raise StoreError(self.path, f"is damaged ({problems[0]}{more}); restore it from a copy, or recover "
                                         f"what is readable with `sqlite3 {self.path} .recover`")
 
+    def copy_to(self, dest: str | Path) -> Path:
+        """Write a compact, checked copy of the results to ``dest`` (SQLite ``VACUUM INTO``; claims
+        are left out), replacing ``dest`` only once the copy is complete. Returns ``dest``."""
+        self.check()
+        dest = Path(dest)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        partial = dest.with_name(dest.name + ".partial")
+        partial.unlink(missing_ok=True)
+        self._execute("VACUUM INTO ?", [str(partial)])
+        copy = sqlite3.connect(str(partial), isolation_level=None)
+        try:
+            copy.execute("PRAGMA journal_mode=DELETE")  # one self-contained file, no -wal beside it
+            copy.execute(f"DROP TABLE IF EXISTS {CLAIMS}")
+            copy.execute("VACUUM")
+        finally:
+            copy.close()
+        os.replace(partial, dest)
+        return dest
+
     def _create(self) -> None:
         cols = ", ".join(f"{n} {_SQL_TYPE[k]}" + (" PRIMARY KEY" if n == "cell_id" else "") for n, k in COLUMNS)
         self._execute(f"CREATE TABLE IF NOT EXISTS {TABLE} ({cols})")

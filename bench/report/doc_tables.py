@@ -11,7 +11,8 @@ between two markers, and everything between them is generated::
 `fill` rewrites the text between markers from rows; `stale_blocks` lists the blocks whose text differs
 from what the rows give. The pages' rows are the committed store ``docs/data/results.sqlite``
 (`DOCS_STORE`); ``python -m bench.report.doc_tables`` refreshes every page from it, and with
-``--check`` only reports the stale blocks (a test runs that check). ``python -m bench report
+``--check`` only reports the stale blocks (a test runs that check); ``--from STORE`` first replaces
+the committed store by a compact copy of ``STORE``. ``python -m bench report
 --section NAME --db FILE`` prints one table from any store.
 
 Every block ends with its provenance: how many rows it reads, the commands that computed them (as
@@ -31,7 +32,8 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from bench.harness.store import Store
 from bench.kernel.errors import UnknownNameError
-from bench.report.margin_tradeoff import matched_table, matched_targets
+from bench.report.cross_problem import best_costs, compared
+from bench.report.margin_tradeoff import RELATIVE_MATCHED, matched_table, matched_targets
 from bench.report.series import is_point, reference_of
 from bench.report.tables import markdown_table
 from problems import compleib
@@ -112,7 +114,10 @@ def _finite(value: Any) -> bool:
 
 
 def _g(value: float, digits: int = 4) -> str:
-    return f"{value:.{digits}g}" if _finite(value) else "—"
+    """``digits`` significant digits, exponents written short (4.3e7, 1.2e-5); "—" if not finite."""
+    if not _finite(value):
+        return "—"
+    return re.sub(r"e([+-])0*(\d)", lambda m: "e" + ("-" if m[1] == "-" else "") + m[2], f"{value:.{digits}g}")
 
 
 def _mean_std(values: Sequence[float], digits: int = 4) -> str:
@@ -345,6 +350,52 @@ def _is_compleib(row: Row) -> bool:
     return row.get("problem") in compleib.NAMES
 
 
+def target_comparison(rows: Sequence[Row]) -> str:
+    """Per problem and absolute target ``m_d``: ``rl-robust`` (mean ± std over seeds) beside
+    ``structured-frontier`` at the same target and the cheapest ``rl-search`` trial with that margin."""
+    body = []
+    targets = sorted({_param(r, "m_d") for r in rows if r["method"] == "rl-robust"})
+    for problem in sorted({r["problem"] for r in rows}):
+        mine = [r for r in rows if r["problem"] == problem]
+        for t in targets:
+            robust = [r for r in mine if r["method"] == "rl-robust" and _param(r, "m_d") == t]
+            met = [r for r in robust if is_point(r) and r["m_d"] >= t * (1 - 1e-9)]
+            frontier = [float(r["cost_ratio"]) for r in mine if r["method"] == "structured-frontier"
+                        and _param(r, "m_d") == t and is_point(r)]
+            search = [float(r["cost_ratio"]) for r in mine if r["method"] == "rl-search" and is_point(r)
+                      and r["m_d"] >= t]
+            body.append([problem, f"{t:g}", f"{len(met)}/{len(robust)}",
+                         _mean_std([float(r["cost_ratio"]) for r in met]), _g(min(frontier)) if frontier else "—",
+                         _g(min(search)) if search else "—"])
+    return markdown_table(["problem", "target m_d", "rl-robust trials meeting it", "rl-robust J/J_LQG",
+                           "structured-frontier J/J_LQG", "cheapest rl-search trial with m_d >= target"], body)
+
+
+def _target_rows(row: Row) -> bool:
+    if row.get("problem") not in ("doyle", "flexible"):
+        return False
+    if row.get("method") == "rl-robust":
+        return _param(row, "m_d") in (1.2, 1.4) and _param(row, "oracle") == "exact"
+    if row.get("method") == "structured-frontier":
+        return _param(row, "m_d") in (1.2, 1.4) and _param(row, "order") == 0
+    return row.get("method") == "rl-search"
+
+
+def reach_table(rows: Sequence[Row]) -> str:
+    """Per series: on how many of the compared plants it reaches each relative target."""
+    comp = compared(rows)
+    counts = {t: best_costs(rows, t) for t in RELATIVE_MATCHED}
+    body = []
+    for series in sorted(comp.series):
+        cells = [series]
+        for t in RELATIVE_MATCHED:
+            reached = [p for p, best in counts[t].items() if math.isfinite(best.get(series, math.inf))]
+            cells.append(str(len(reached)))
+        body.append(cells)
+    return (f"Plants compared: {len(comp.problems)}.\n\n"
+            + markdown_table(["series"] + [f"reaches m_d >= {t:g} m_d_LQG" for t in RELATIVE_MATCHED], body))
+
+
 # -------------------------------------------------------------------------------------------- rollouts
 def rollout_table(rows: Sequence[Row]) -> str:
     """Exact-gradient search against rollout-based search on the same problem, per budget and ``b``."""
@@ -387,6 +438,8 @@ def _tables() -> dict[str, DocTable]:
     tables = [
         DocTable("paper-doyle-summary", "Doyle, the seed's sweep at its budget, and the knob's exact optimum",
                  _paper("doyle", step_rule="backtracking", **paper_doyle), paper_summary),
+        DocTable("paper-flexible-summary", "the flexible system, the seed's sweep and the knob's exact optimum",
+                 _paper("flexible", step_rule="backtracking", **paper_flexible), paper_summary),
         DocTable("paper-doyle-trials", "Doyle, the paper suite's trials per level",
                  _search_rows(_is("rl-search", ("doyle",), step_rule="backtracking", **paper_doyle)), trials_table),
         DocTable("paper-flexible-trials", "the flexible system, the paper suite's trials per level",
@@ -422,6 +475,12 @@ def _tables() -> dict[str, DocTable]:
                             or _swept("structured-frontier", ("doyle",), "m_d", (1.2, 1.4))(r)
                             and _param(r, "order") in (2, 3)),
                  _youla_convergence),
+    ]
+    tables += [
+        DocTable("rl-robust-targets", "rl-robust at absolute targets beside structured-frontier and rl-search",
+                 _target_rows, target_comparison),
+        DocTable("compleib-reach", "COMPleib plants of order <= 20: how often each series reaches each target",
+                 _is_compleib, reach_table),
     ]
     for problem in ("doyle", "flexible"):
         tables.append(DocTable(f"matched-{problem}", f"{problem}: lowest J/J_LQG at matched disk gain margin",
@@ -474,9 +533,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--root", default=".", help="repository root (default: the current folder)")
     ap.add_argument("--db", default=None, help=f"results store (default ROOT/{DOCS_STORE})")
     ap.add_argument("--check", action="store_true", help="only list stale blocks; exit 1 if any")
+    ap.add_argument("--from", dest="source", default=None, metavar="STORE",
+                    help=f"first replace ROOT/{DOCS_STORE} by a compact copy of STORE")
     args = ap.parse_args(argv)
     root = Path(args.root)
-    rows = Store(args.db or root / DOCS_STORE, readonly=True).rows()
+    if args.source is not None:
+        with Store(args.source, readonly=True) as source:
+            print(f"wrote {source.copy_to(root / DOCS_STORE)}")
+    with Store(args.db or root / DOCS_STORE, readonly=True) as store:
+        store.check()
+        rows = store.rows()
     stale = []
     for page in PAGES:
         path = root / page
