@@ -194,6 +194,17 @@ def test_the_eta_counts_each_remaining_cell_by_its_method_and_problem_size():
     assert bar.eta() == f"ETA >= {clock((3 * 1.0 + 100.0 + 1000.0) / 2)} (+1 cells not timed yet)"
 
 
+def test_report_section_prints_one_documentation_table(db, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rc, out, _ = _run(capsys, "report", "--db", str(db), "--section", "matched-doyle")
+    assert rc == 0
+    assert out.startswith("| doyle | m_d >= 1.1 m_d_LQG |") and "| lqg | — | — | — | — |" in out
+    assert "*Rows: 2, from `python -m bench run --problems doyle --methods lqg,t-unstable`" in out
+    assert not (tmp_path / "lqgbench-report").exists()  # prints, writes nothing
+    rc, _, err = _run(capsys, "report", "--db", str(db), "--section", "nope")
+    assert rc == 2 and "unknown section 'nope'; known: " in err and "matched-doyle" in err
+
+
 def test_report_writes_to_its_own_folder_by_default(db, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert main(["report", "--db", str(db)]) == 0

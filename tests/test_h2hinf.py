@@ -32,7 +32,7 @@ def test_largest_disk_margin():
     s = methods.get("h2hinf-lmi").synthesize(problems.get("doyle"), {"m_d": 1.1, "m_d_factor": 1.25, "form": "delayed"}, 0)
     # The SDP's level is attained by a scored controller to 0.1% (certified). The regularised disk SDP
     # is singular (docs/baselines.md), so where Clarabel stops depends on its release: 2.1652, attained
-    # 2.1654, with Clarabel 0.11.1; 2.1559 / 2.1562 with the earlier release this was first run on. It
+    # 2.1654, with Clarabel 0.11.1; 2.1559 / 2.1562 with the Clarabel release before it. It
     # stays above 2.15 (both) and below 3.167, the bound on any LTI controller's m_d on Doyle's plant
     # (tests/test_structured_frontier.py::test_infeasible_target_is_a_method_error).
     assert 2.15 <= s.info["m_d_max_attained"] <= 3.167

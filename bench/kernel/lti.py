@@ -461,7 +461,8 @@ def hinf_norm_of(sys: SchurSystem, *, tol: float = HINF_TOL) -> HinfNorm:
 
     Notes
     -----
-    Bruinsma & Steinbuch, Systems & Control Letters 15 (1990) 287-293. For each trial level
+    Bruinsma & Steinbuch, "A fast algorithm to compute the H-infinity-norm of a transfer function
+    matrix", Systems & Control Letters 14(4) (1990) 287-293. For each trial level
     ``gamma`` the imaginary-axis eigenvalues of the Hamiltonian (Zhou, Doyle & Glover 1996,
     Lemma 4.7) give the frequencies where a singular value crosses ``gamma``; the gain at the
     interval midpoints raises the lower bound until no crossing remains at

@@ -32,8 +32,9 @@ Control*, Springer LNCIS 297, 2004, Ch. 3).
 
 **Fallback.** The eigenvector route loses accuracy like ``kappa(V)^2 eps``. Items whose
 ``kappa_F(V) = ||V||_F ||V^-1||_F`` exceeds ``cond_limit`` (nearly defective ``A``) are solved
-instead by scipy's Schur-based `scipy.linalg.solve_discrete_lyapunov` (Bartels-Stewart through
-the bilinear map), one item at a time; ``SteinSolution.fallback`` marks them.
+instead by `scipy.linalg.solve_discrete_lyapunov` (its default: the Kronecker ``direct`` solve below
+order 10, Bartels-Stewart through the bilinear map from order 10), one item at a time;
+``SteinSolution.fallback`` marks them.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Tables of the documentation pages, generated from stored rows.
 
-Each table in README.md and docs/*.md that shows results is a `DocTable`: a name, the rows it reads
+Each table in ``README.md`` and ``docs/*.md`` that shows results is a `DocTable`: a name, the rows it reads
 (``select``) and a pure function of those rows to markdown (``render``). In a page the table sits
 between two markers, and everything between them is generated::
 
