@@ -4,11 +4,13 @@ For each plant: the LMI time of `bench.hinf_synthesis` (gamma minimisation, resc
 reconstruction: three SDPs, and the closed-loop certificate), the time of ONE raw sb10dd call at the LMI's gamma * 1.01 (the plain
 baseline, mean of 20), the ratio, and both gammas (sb10dd's by bisection with a closed-loop stability check).
 Plants (LQG-balanced, as the methods use them): the built-in problems' `tradeoff_plant` (weight 1), then random plants of growing order
-with the same channel structure (one input, one output). Run: ``python benchmarks/lmi_vs_riccati.py``.
+with the same channel structure (one input, one output). Prints a markdown table.
+Run: ``python benchmarks/lmi_vs_riccati.py [--problems doyle,flexible] [--random-orders 6,10]``.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 import warnings
 
@@ -23,6 +25,7 @@ from bench.toolkit.generalized_plant import (
 )
 from bench.toolkit.hinf import hinf_synthesis
 from bench.toolkit.riccati_reference import sb10dd_gamma
+from problems import compleib
 
 warnings.filterwarnings("ignore")
 
@@ -54,20 +57,29 @@ def balanced(P: GeneralizedPlant) -> GeneralizedPlant:
     return P.transformed(Lc @ U @ np.diag(s ** -0.25))
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--problems", default=",".join(n for n in problems.names() if n not in compleib.NAMES),
+                    help="problems (default: the built-in ones but the COMPleib plants)")
+    ap.add_argument("--random-orders", default="6,10", help="orders of the random plants")
+    args = ap.parse_args(argv)
     import slycot  # noqa: F401 - imported once, outside the timed loops
     cases = []
-    for name in problems.names():
+    for name in [n for n in args.problems.split(",") if n]:
         p = problems.get(name)
-        cases.append((name, tradeoff_plant(p, 1.0, lqg_solution(p).cost).transformed(lqg_balancing(p))))
-    cases += [(f"random n={n}", balanced(random_plant(n, n))) for n in (6, 10)]
-    print(f"{'plant':>14} {'n':>3} {'LMI s':>8} {'sb10dd s':>9} {'ratio':>8} {'gamma LMI':>12} {'gamma sb10dd':>13} {'rel diff':>9}")
+        try:
+            cases.append((name, tradeoff_plant(p, 1.0, lqg_solution(p).cost).transformed(lqg_balancing(p))))
+        except Exception as exc:  # a plant that cannot be balanced is reported, not hidden
+            print(f"| {name} | {p.A.shape[0]} | cannot balance: {exc} | | | | | |")
+    cases += [(f"random n={n}", balanced(random_plant(int(n), int(n)))) for n in args.random_orders.split(",") if n]
+    print("| plant | n | LMI s (3 SDPs) | one sb10dd call s | ratio | gamma LMI | gamma sb10dd | rel. diff |")
+    print("|---|---|---|---|---|---|---|---|")
     for label, P in cases:
         t0 = time.perf_counter()
         try:
             g_lmi = hinf_synthesis(P, "current", balance=False).gamma  # certified by its closed loop
         except Exception as exc:  # a failed SDP is reported, not hidden
-            print(f"{label:>14} {P.A.shape[0]:>3} LMI failed: {exc}")
+            print(f"| {label} | {P.A.shape[0]} | LMI failed: {exc} | | | | | |")
             continue
         t_lmi = time.perf_counter() - t0
         reps = 20
@@ -77,8 +89,8 @@ def main() -> None:
             slycot.sb10dd(A.shape[0], B.shape[1], C.shape[0], nc, nm, 1.01 * g_lmi, A, B, C, D)
         t_ric = (time.perf_counter() - t0) / reps
         g_ric = sb10dd_gamma(P, 10 * g_lmi)
-        print(f"{label:>14} {P.A.shape[0]:>3} {t_lmi:8.3f} {t_ric:9.5f} {t_lmi / t_ric:8.0f} {g_lmi:12.6g} "
-              f"{g_ric:13.6g} {g_lmi / g_ric - 1:9.1e}")
+        print(f"| {label} | {P.A.shape[0]} | {t_lmi:.3f} | {t_ric:.5f} | {t_lmi / t_ric:.0f} | {g_lmi:.6g} | "
+              f"{g_ric:.6g} | {g_lmi / g_ric - 1:.1e} |")
 
 
 if __name__ == "__main__":
