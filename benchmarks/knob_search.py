@@ -30,49 +30,10 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
-from collections import defaultdict
 from typing import Any
 
 from bench.harness.store import Store
-
-_PAPER = {"doyle": {"n_init": 30000, "n_steps": 100}, "flexible": {"n_init": 10000, "n_steps": 1000}}
-
-
-def _kind(row: dict[str, Any]) -> str | None:
-    """Which of the three searches a stored rl-search row is (None for other configurations)."""
-    p, paper = row["params"], _PAPER.get(row["problem"])
-    if row["method"] != "rl-search" or paper is None:
-        return None
-    if p.get("perturbation") == "episode" and p.get("n_steps") == 0:
-        return "random"
-    if p.get("n_init") != paper["n_init"] or p.get("n_steps") != paper["n_steps"]:
-        return None
-    return {"episode": "gradient", "support": "support"}.get(p.get("perturbation"))
-
-
-def _level(row: dict[str, Any]) -> float:
-    b = row["params"]["b"]
-    return float(max(b)) if isinstance(b, list) else float(b)
-
-
-def _expected_ratio(row: dict[str, Any]) -> float:
-    """``cost_expected / J_LQG`` (nominal cost at ``b = 0``), infinite unless stable over the support."""
-    if row["status"] != "ok" or not row.get("stable"):
-        return math.inf
-    if _level(row) == 0.0:
-        return float(row["cost_ratio"])
-    if row.get("stable_over_support") is not True:
-        return math.inf
-    return float(row["cost_expected"]) / float(row["lqg_cost"])
-
-
-def _groups(rows: list[dict[str, Any]]) -> dict[tuple[str, float], dict[str, list[dict[str, Any]]]]:
-    out: dict[tuple[str, float], dict[str, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
-    for r in rows:
-        kind = _kind(r)
-        if kind is not None and r["status"] != "skipped":
-            out[(r["problem"], _level(r))][kind].append(r)
-    return out
+from bench.report.doc_tables import knob_groups, knob_objective
 
 
 def matched_draws(gradient: list[dict[str, Any]]) -> int:
@@ -110,7 +71,7 @@ def compare(groups: dict, problems: list[str] | None) -> None:
             rows = kinds.get(kind, [])
             if not rows:
                 continue
-            values = sorted(_expected_ratio(r) for r in rows)
+            values = sorted(knob_objective(r) for r in rows)
             finite = [v for v in values if math.isfinite(v)]
             evals = [r["oracle_evaluations"] for r in rows if r.get("oracle_evaluations")]
             medians[kind] = statistics.median(values)
@@ -135,8 +96,8 @@ def main() -> None:
     parser.add_argument("what", nargs="?", choices=("plan", "compare"), default="compare")
     args = parser.parse_args()
     problems = args.problems.split(",") if args.problems else None
-    with Store(args.db) as store:
-        groups = _groups(store.rows(method="rl-search"))
+    with Store(args.db, readonly=True) as store:
+        groups = knob_groups(store.rows(method="rl-search"))
     if args.what == "plan":
         plan(groups, problems, args.db)
     else:

@@ -33,7 +33,11 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 from bench.harness.store import Store
 from bench.kernel.errors import UnknownNameError
 from bench.report.cross_problem import best_costs, compared
-from bench.report.margin_tradeoff import RELATIVE_MATCHED, matched_table, matched_targets
+from bench.report.margin_tradeoff import (
+    RELATIVE_MATCHED,
+    matched_table,
+    matched_targets,
+)
 from bench.report.series import is_point, reference_of
 from bench.report.tables import markdown_table
 from problems import compleib
@@ -396,6 +400,75 @@ def reach_table(rows: Sequence[Row]) -> str:
             + markdown_table(["series"] + [f"reaches m_d >= {t:g} m_d_LQG" for t in RELATIVE_MATCHED], body))
 
 
+# The knob's own objective: gradient search, pure random search at equal oracle use, and the gradient search
+# on the exact expectation over the support (benchmarks/knob_search.py plans the random-search cells).
+PAPER_BUDGETS: Mapping[str, Mapping[str, int]] = {"doyle": {"n_init": 30000, "n_steps": 100},
+                                                  "flexible": {"n_init": 10000, "n_steps": 1000}}
+KNOB_SEARCHES = ("gradient", "random", "support")
+
+
+def knob_search(row: Row) -> str | None:
+    """Which of `KNOB_SEARCHES` a stored ``rl-search`` row is (None for other configurations): the paper
+    suite's sampled search, pure random search (``n_steps=0``, sampled), or the paper suite's support mode."""
+    params, paper = row.get("params") or {}, PAPER_BUDGETS.get(row.get("problem"))
+    if row.get("method") != "rl-search" or paper is None or params.get("step_rule") != "backtracking":
+        return None
+    if params.get("perturbation") == "episode" and params.get("n_steps") == 0:
+        return "random"
+    if params.get("n_init") != paper["n_init"] or params.get("n_steps") != paper["n_steps"]:
+        return None
+    return {"episode": "gradient", "support": "support"}.get(params.get("perturbation"))
+
+
+def level_of(row: Row) -> float:
+    """The row's perturbation level ``b`` (the largest channel's for per-channel levels)."""
+    b = _param(row, "b")
+    return float(max(b)) if isinstance(b, (list, tuple)) else float(b)
+
+
+def knob_objective(row: Row) -> float:
+    """``E[J]/J_LQG`` over the support (the nominal ratio at ``b = 0``), infinite unless stable on all of it."""
+    if row.get("status") != "ok" or not row.get("stable"):
+        return math.inf
+    if level_of(row) == 0.0:
+        return float(row["cost_ratio"])
+    if row.get("stable_over_support") is not True:
+        return math.inf
+    return float(row["cost_expected"]) / float(row["lqg_cost"])
+
+
+def knob_groups(rows: Iterable[Row]) -> dict[tuple[str, float], dict[str, list[Row]]]:
+    """``{(problem, b): {search: rows}}`` of the rows `knob_search` recognises (skipped rows left out)."""
+    out: dict[tuple[str, float], dict[str, list[Row]]] = {}
+    for r in rows:
+        kind = knob_search(r)
+        if kind is not None and r.get("status") != "skipped":
+            out.setdefault((r["problem"], level_of(r)), {}).setdefault(kind, []).append(r)
+    return out
+
+
+def knob_table(rows: Sequence[Row]) -> str:
+    """Per problem and ``b``: each search's evaluations, trials stable over the support, and the median
+    and best knob objective (`knob_objective`)."""
+    body = []
+    for (problem, b), kinds in sorted(knob_groups(rows).items()):
+        cells: dict[str, list[str]] = {"evals": [], "stable": [], "median": [], "best": []}
+        for kind in KNOB_SEARCHES:
+            group = kinds.get(kind, [])
+            values = [knob_objective(r) for r in group]
+            finite = [v for v in values if math.isfinite(v)]
+            evals = [float(r["oracle_evaluations"]) for r in group if _finite(r.get("oracle_evaluations"))]
+            cells["evals"].append(_median(evals, 2) if evals else "—")
+            cells["stable"].append(f"{len(finite)}/{len(group)}" if group else "—")
+            cells["median"].append(("inf" if values and not math.isfinite(statistics.median(values))
+                                    else _median(values)) if values else "—")
+            cells["best"].append(_g(min(finite)) if finite else "—")
+        body.append([problem, f"{b:g}"] + [" / ".join(cells[k]) for k in ("evals", "stable", "median", "best")])
+    names = " / ".join(KNOB_SEARCHES)
+    return markdown_table(["problem", "b", f"evaluations ({names})", f"stable over support ({names})",
+                           f"median E[J]/J_LQG ({names})", f"best E[J]/J_LQG ({names})"], body)
+
+
 # -------------------------------------------------------------------------------------------- rollouts
 def rollout_table(rows: Sequence[Row]) -> str:
     """Exact-gradient search against rollout-based search on the same problem, per budget and ``b``."""
@@ -477,6 +550,8 @@ def _tables() -> dict[str, DocTable]:
                  _youla_convergence),
     ]
     tables += [
+        DocTable("knob-search", "gradient search, random search at equal evaluations, and the support mode",
+                 lambda r: knob_search(r) is not None, knob_table),
         DocTable("rl-robust-targets", "rl-robust at absolute targets beside structured-frontier and rl-search",
                  _target_rows, target_comparison),
         DocTable("compleib-reach", "COMPleib plants of order <= 20: how often each series reaches each target",
