@@ -41,6 +41,7 @@ from typing import Any, Sequence
 
 import methods
 import problems
+from bench import doc_tables
 from bench.harness import runner, submit, suites
 from bench.harness.executors import EXECUTORS, make_executor
 from bench.harness.progress import Progress
@@ -48,7 +49,6 @@ from bench.harness.rescore import rescore
 from bench.harness.store import DEFAULT_PATH, STATUSES, Store
 from bench.kernel.errors import InvalidDataError, LqgBenchError, UnknownNameError
 from bench.kernel.scoring import SCORER_VERSION
-from bench.report import doc_tables
 from bench.report.document import write_report
 from bench.report.export import export
 from bench.report.tables import (

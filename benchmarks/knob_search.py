@@ -32,8 +32,8 @@ import math
 import statistics
 from typing import Any
 
+from bench.doc_tables import knob_groups, knob_objective
 from bench.harness.store import Store
-from bench.report.doc_tables import knob_groups, knob_objective
 
 
 def matched_draws(gradient: list[dict[str, Any]]) -> int:

@@ -27,6 +27,7 @@ LAYERS: dict[str, int] = {
     "bench.gym_env": 4,
     "bench.report": 5,
     "bench.cli": 6,
+    "bench.doc_tables": 6,  # the documentation's own tables: they name methods, which the report never does
     "bench.__main__": 6,
 }
 
@@ -88,7 +89,7 @@ def test_the_layer_map_knows_every_module():
     top = {p.name for p in (REPO / "bench").iterdir() if p.is_dir() and (p / "__init__.py").exists()}
     assert top == {"kernel", "toolkit", "harness", "report"}
     loose = {p.stem for p in (REPO / "bench").glob("*.py")}
-    assert loose == {"__init__", "__main__", "cli", "gym_env"}
+    assert loose == {"__init__", "__main__", "cli", "doc_tables", "gym_env"}
 
 
 def _loaded_after(code: str) -> list[str]:

@@ -5,9 +5,9 @@ import pathlib
 
 import pytest
 
+from bench import doc_tables
 from bench.harness.store import Store
 from bench.kernel.errors import UnknownNameError
-from bench.report import doc_tables
 from bench.report.document import render
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -23,7 +23,7 @@ def test_committed_tables_are_what_the_results_file_generates(page, docs_rows):
     text = (ROOT / page).read_text(encoding="utf-8")
     assert doc_tables.blocks(text), f"{page} has no generated table"
     stale = doc_tables.stale_blocks(text, docs_rows)
-    assert not stale, f"{page}: stale generated tables {stale}; run `python -m bench.report.doc_tables`"
+    assert not stale, f"{page}: stale generated tables {stale}; run `python -m bench.doc_tables`"
 
 
 def test_every_table_is_used_and_has_rows(docs_rows):

@@ -514,6 +514,14 @@ def failure_summary(rows: Sequence[dict[str, Any]], limit: int = 5, width: int =
     return lines
 
 
+def short_revision(rev: Any) -> str:
+    """A git revision as its first 7 characters (``+dirty`` kept), or ``unknown``."""
+    if not rev:
+        return "unknown"
+    text = str(rev)
+    return text[:7] + ("+dirty" if text.endswith("+dirty") else "")
+
+
 def results_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
     """One markdown table per problem, with the command that produced it."""
     if not rows:
@@ -531,8 +539,10 @@ def results_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
         title = _problem_title(problem)
         parts += ["", f"### {problem}" + (f" — {title}" if title else ""), ""]
         cmds = _commands(prows)
+        revisions = ", ".join(sorted({short_revision(r.get("git_rev")) for r in prows}))
         if cmds:
-            parts.append("Reproduce: " + "; ".join(f"`{c}`" if not c.startswith("...") else c for c in cmds))
+            parts.append("Reproduce: " + "; ".join(f"`{c}`" if not c.startswith("...") else c for c in cmds)
+                         + f" (rows computed at git revision {revisions})")
             parts.append("")
         parts.append(markdown_table(table_headers(prows), problem_table(prows)))
         note = estimated_note(prows)

@@ -1,5 +1,9 @@
 """Tables of the documentation pages, generated from stored rows.
 
+The report (`bench.report`) is written for any set of methods and names none; these tables are this
+project's documentation, about its own methods and experiments, so they sit above it, beside the
+command line.
+
 Each table in ``README.md`` and ``docs/*.md`` that shows results is a `DocTable`: a name, the rows it reads
 (``select``) and a pure function of those rows to markdown (``render``). In a page the table sits
 between two markers, and everything between them is generated::
@@ -10,7 +14,7 @@ between two markers, and everything between them is generated::
 
 `fill` rewrites the text between markers from rows; `stale_blocks` lists the blocks whose text differs
 from what the rows give. The pages' rows are the committed store ``docs/data/results.sqlite``
-(`DOCS_STORE`); ``python -m bench.report.doc_tables`` refreshes every page from it, and with
+(`DOCS_STORE`); ``python -m bench.doc_tables`` refreshes every page from it, and with
 ``--check`` only reports the stale blocks (a test runs that check); ``--from STORE`` first replaces
 the committed store by a compact copy of ``STORE``. ``python -m bench report
 --section NAME --db FILE`` prints one table from any store.
@@ -39,7 +43,7 @@ from bench.report.margin_tradeoff import (
     matched_targets,
 )
 from bench.report.series import is_point, reference_of
-from bench.report.tables import markdown_table
+from bench.report.tables import markdown_table, short_revision
 from problems import compleib
 
 Row = dict[str, Any]
@@ -89,19 +93,11 @@ def provenance(rows: Sequence[Row], name: str) -> str:
         counts[str(r.get("command") or "unknown command")] = counts.get(str(r.get("command") or "unknown command"),
                                                                         0) + 1
     commands = "; ".join(f"`{c}`" + (f" ({n})" if len(counts) > 1 else "") for c, n in sorted(counts.items()))
-    revs = sorted({_short_rev(r.get("git_rev")) for r in rows})
+    revs = sorted({short_revision(r.get("git_rev")) for r in rows})
     dates = sorted(str(r["date"])[:10] for r in rows if r.get("date"))
     when = f", computed {dates[0]}" + (f" to {dates[-1]}" if dates[-1] != dates[0] else "") if dates else ""
     return (f"*Rows: {len(rows)}, from {commands}; git revision {', '.join(revs)}{when} "
             f"(`python -m bench report --section {name} --db {DOCS_STORE}`).*")
-
-
-def _short_rev(rev: Any) -> str:
-    if not rev:
-        return "unknown"
-    text = str(rev)
-    dirty = text.endswith("+dirty")
-    return text[:7] + ("+dirty" if dirty else "")
 
 
 # ---------------------------------------------------------------------------------------------- helpers
@@ -604,7 +600,7 @@ def stale_blocks(text: str, rows: Sequence[Row]) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Refresh (or, with ``--check``, verify) the generated blocks of the pages in `PAGES`."""
     # The store is opened here, at the edge; the functions above are pure.
-    ap = argparse.ArgumentParser(prog="python -m bench.report.doc_tables", description=main.__doc__)
+    ap = argparse.ArgumentParser(prog="python -m bench.doc_tables", description=main.__doc__)
     ap.add_argument("--root", default=".", help="repository root (default: the current folder)")
     ap.add_argument("--db", default=None, help=f"results store (default ROOT/{DOCS_STORE})")
     ap.add_argument("--check", action="store_true", help="only list stale blocks; exit 1 if any")
