@@ -143,9 +143,9 @@ def perturbed_lqg_case(label: str, p: problems.Problem, count: int, rng: np.rand
     out = [sol.controller]
     has_d = p.D is not None and np.any(np.asarray(p.D) != 0)
     while len(out) < count and not has_d:
-        K = sol.K * (1 + 0.01 * rng.standard_normal(sol.K.shape))
-        L = sol.L * (1 + 0.01 * rng.standard_normal(sol.L.shape))
-        ctrl = bench.Controller(AK=p.A - p.B @ K - L @ p.C, BK=L, CK=-K, dt=p.Ts)
+        F = sol.F * (1 + 0.01 * rng.standard_normal(sol.F.shape))
+        H = sol.H * (1 + 0.01 * rng.standard_normal(sol.H.shape))
+        ctrl = bench.Controller(AK=p.A - p.B @ F - H @ p.C, BK=H, CK=-F, dt=p.Ts)
         if closed_loop(p, ctrl).spectral_radius() < 1.0:
             out.append(ctrl)
     return Case(label, p, out, problem_s, t1 - t0)

@@ -1,7 +1,8 @@
 """LQG: the optimal model-based controller (seed Section II-A), the benchmark's cost reference.
 
-Two discrete algebraic Riccati equations give the LQR gain ``K`` and the predictor Kalman gain
-``L``; the controller is the delayed form ``xh+ = (A - B K - L C) xh + L y``, ``u = -K xh``.
+Two discrete algebraic Riccati equations give the LQR gain ``F`` and the Kalman predictor gain
+``H``; the controller is the delayed form ``xh+ = (A - B F - H C) xh + H y``, ``u = -F xh``
+(the seed's ``K`` and ``L``; docs/conventions.md).
 The numbers come from `bench.kernel.lqg_solution.lqg_solution` (python-control's ``dlqr`` / ``dlqe``), the same
 solution the scorer uses for ``cost_ratio``.
 """
@@ -27,7 +28,7 @@ class Lqg(ModelBasedMethod):
     def synthesize(self, problem: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
         sol = lqg_solution(problem)
         return Synthesis(controller=sol.controller, iterations=1, converged=None, solver_status="closed-form",
-                         info={"K": sol.K.tolist(), "L": sol.L.tolist()})
+                         info={"F": sol.F.tolist(), "H": sol.H.tolist()})
 
 
 ENTRY = Lqg

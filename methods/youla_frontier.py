@@ -31,8 +31,8 @@ claim holds for the unstructured margin only.
 
 Basis poles (``poles``): empty picks four time constants geometrically spaced from one sample to
 that of the slowest LQG closed-loop mode, ``a_i = exp(-1/tau_i)``, ``tau_i`` from 1 to
-``1/(1 - rho)`` with ``rho`` the largest modulus among the eigenvalues of ``A - B K`` and
-``A - L C``; the functions cycle through them. ``(0,)`` is the finite impulse response, ``(a,)``
+``1/(1 - rho)`` with ``rho`` the largest modulus among the eigenvalues of ``A - B F`` and
+``A - H C``; the functions cycle through them. ``(0,)`` is the finite impulse response, ``(a,)``
 the Laguerre basis. The controller has order ``n + n_basis p`` (``p`` measurements); no reduction
 is applied.
 """
@@ -95,8 +95,8 @@ def auto_poles(problem: Any, count: int = AUTO_POLES) -> tuple[float, ...]:
     """The default basis poles of ``problem`` (module docstring): ``exp(-1/tau)``, ``tau`` in
     ``geomspace(1, 1/(1 - rho_LQG), count)``."""
     sol = lqg_solution(problem)
-    rho = max(np.max(np.abs(np.linalg.eigvals(problem.A - problem.B @ sol.K))),
-              np.max(np.abs(np.linalg.eigvals(problem.A - sol.L @ problem.C))))
+    rho = max(np.max(np.abs(np.linalg.eigvals(problem.A - problem.B @ sol.F))),
+              np.max(np.abs(np.linalg.eigvals(problem.A - sol.H @ problem.C))))
     tau_max = 1.0 / max(1.0 - float(rho), 1e-9)
     return tuple(float(a) for a in np.exp(-1.0 / np.geomspace(1.0, max(tau_max, 1.0), count)))
 
@@ -113,11 +113,11 @@ class _Program:
     def __init__(self, problem: Any, basis: youla.Basis) -> None:
         self.problem, self.basis = problem, basis
         sol = lqg_solution(problem)
-        self.K, self.L = sol.K, sol.L
-        quad = youla.h2_quadratic(youla.youla_maps(h2_channel(problem), sol.K, sol.L), basis)
-        self.cost = youla.QuadraticCost(quad.j0 / sol.cost, quad.d / sol.cost, quad.H / sol.cost)
+        self.F, self.H = sol.F, sol.H
+        quad = youla.h2_quadratic(youla.youla_maps(h2_channel(problem), sol.F, sol.H), basis)
+        self.cost = youla.QuadraticCost(quad.j0 / sol.cost, quad.d / sol.cost, quad.Hq / sol.cost)
         self.R, self.c, _ = self.cost.least_squares()
-        self.disk = youla.youla_maps(disk_channel(problem), sol.K, sol.L)
+        self.disk = youla.youla_maps(disk_channel(problem), sol.F, sol.H)
         self.m = problem.n_inputs
 
     def solve(self, freqs: np.ndarray, gamma: float) -> tuple[np.ndarray | None, str, int]:
@@ -158,7 +158,7 @@ class _Program:
 
     def controller(self, q: np.ndarray) -> Any:
         P = self.problem
-        return youla.controller(P.A, P.B, P.C, self.K, self.L, self.basis, q, P.Ts)
+        return youla.controller(P.A, P.B, P.C, self.F, self.H, self.basis, q, P.Ts)
 
     def exact(self, q: np.ndarray) -> tuple[float, float]:
         """Exact ``alpha = 1/||S_i - I/2||_inf`` of the realised controller and its peak's ``w Ts``."""

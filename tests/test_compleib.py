@@ -95,26 +95,26 @@ def test_weights_noises_and_sample_time_follow_the_rule(name):
 
 @pytest.mark.parametrize("name", [_posed(n) for n in POSED])
 def test_lqg_exists_and_matches_python_control(name):
-    """Both DAREs have stabilising solutions; K equals ``control.dlqr(A, B, Q, R, N)`` and the predictor
+    """Both DAREs have stabilising solutions; the LQR gain F equals ``control.dlqr(A, B, Q, R, N)`` and the predictor
     gain ``control.dlqe`` of the decorrelated plant plus ``Bw S V^-1`` (1e-6 relative: the large
     plants' Riccati solutions are ill-conditioned, and two DARE solvers agree to about that)."""
     p = problems.get(name)
     sol = lqg_solution(p)
-    assert np.max(np.abs(np.linalg.eigvals(p.A - p.B @ sol.K))) < 1.0
-    assert np.max(np.abs(np.linalg.eigvals(p.A - sol.L @ p.C))) < 1.0
+    assert np.max(np.abs(np.linalg.eigvals(p.A - p.B @ sol.F))) < 1.0
+    assert np.max(np.abs(np.linalg.eigvals(p.A - sol.H @ p.C))) < 1.0
     SV = p.S @ np.linalg.inv(p.V)
     Wx = p.Bw @ (p.W - SV @ p.S.T) @ p.Bw.T
     args_lqr = (p.A, p.B, p.Q, p.R, p.N)
     args_lqe = (p.A - p.Bw @ SV @ p.C, np.eye(p.n_states), p.C, 0.5 * (Wx + Wx.T), p.V)
     try:  # slycot's solver where it vouches for its accuracy, scipy's where it does not (AC14, DLR2)
-        K, _, _ = control.dlqr(*args_lqr)
-        L_dec, _, _ = control.dlqe(*args_lqe)
+        F, _, _ = control.dlqr(*args_lqr)
+        H_dec, _, _ = control.dlqe(*args_lqe)
     except Exception:  # noqa: BLE001 - python-control turns slycot's accuracy warning into an error
-        K, _, _ = control.dlqr(*args_lqr, method="scipy")
-        L_dec, _, _ = control.dlqe(*args_lqe, method="scipy")
-    np.testing.assert_allclose(sol.K, K, rtol=1e-6, atol=1e-6 * np.abs(K).max())
-    L = np.asarray(L_dec) + p.Bw @ SV
-    np.testing.assert_allclose(sol.L, L, rtol=1e-6, atol=1e-6 * np.abs(L).max())
+        F, _, _ = control.dlqr(*args_lqr, method="scipy")
+        H_dec, _, _ = control.dlqe(*args_lqe, method="scipy")
+    np.testing.assert_allclose(sol.F, F, rtol=1e-6, atol=1e-6 * np.abs(F).max())
+    H = np.asarray(H_dec) + p.Bw @ SV
+    np.testing.assert_allclose(sol.H, H, rtol=1e-6, atol=1e-6 * np.abs(H).max())
 
 
 @pytest.mark.parametrize("name", ["HE5", "AC7"])

@@ -48,24 +48,24 @@ def problem() -> Problem:
 
 
 def test_lqg_gains_match_python_control(problem):
-    """K from ``control.dlqr`` with ``N``; the predictor gain from ``control.dlqe`` on the decorrelated
+    """The LQR gain F from ``control.dlqr`` with ``N``; the predictor gain from ``control.dlqe`` on the decorrelated
     plant ``A - Bw S V^-1 C`` with process noise ``W - S V^-1 S'``, plus the known-input term
     ``Bw S V^-1`` (python-control's ``dlqe`` has no cross covariance; this is the textbook reduction)."""
     sol = lqg_solution(problem)
-    K, Pc, _ = control.dlqr(problem.A, problem.B, problem.Q, problem.R, problem.N)
-    np.testing.assert_allclose(sol.K, K, rtol=1e-9, atol=1e-12)
+    F, Pc, _ = control.dlqr(problem.A, problem.B, problem.Q, problem.R, problem.N)
+    np.testing.assert_allclose(sol.F, F, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(sol.Pc, Pc, rtol=1e-9, atol=1e-12)
     SV = problem.S @ np.linalg.inv(problem.V)
     A_dec = problem.A - problem.Bw @ SV @ problem.C
     W_dec = problem.W - SV @ problem.S.T
     Wx_dec = problem.Bw @ W_dec @ problem.Bw.T
-    L_dec, Pe, _ = control.dlqe(A_dec, np.eye(problem.n_states), problem.C, 0.5 * (Wx_dec + Wx_dec.T), problem.V)
+    H_dec, Pe, _ = control.dlqe(A_dec, np.eye(problem.n_states), problem.C, 0.5 * (Wx_dec + Wx_dec.T), problem.V)
     np.testing.assert_allclose(sol.Pe, Pe, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(sol.L, np.asarray(L_dec) + problem.Bw @ SV, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(sol.H, np.asarray(H_dec) + problem.Bw @ SV, rtol=1e-9, atol=1e-12)
 
 
 def test_closed_form_cost_equals_the_lyapunov_cost(problem):
-    """``tr(Q Pe) + tr(Pc L Omega L')`` (predictor orthogonality) and the scorer's ``tr(M X)`` agree."""
+    """``tr(Q Pe) + tr(Pc H Omega H')`` (predictor orthogonality) and the scorer's ``tr(Q_cl X)`` agree."""
     sol = lqg_solution(problem)
     assert exact_cost(problem, sol.controller) == pytest.approx(sol.cost, rel=1e-10)
 

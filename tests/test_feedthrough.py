@@ -32,13 +32,13 @@ def _with_feedthrough(name: str, seed: int = 0, size: float = 1.0) -> problems.P
 
 
 def _python_control_lqg(p: problems.Problem) -> control.StateSpace:
-    """``u = -K x_e``, ``x_e+ = A x_e + B u + L (y - C x_e - D u)`` from dlqr and dlqe, closed over ``u``
+    """``u = -F x_e``, ``x_e+ = A x_e + B u + H (y - C x_e - D u)`` from dlqr and dlqe, closed over ``u``
     by python-control's ``interconnect``."""
-    K, _, _ = control.dlqr(p.A, p.B, p.Q, p.R, p.N, method="scipy")
-    L, _, _ = control.dlqe(p.A, p.Bw, p.C, p.W, p.V, method="scipy")
+    F, _, _ = control.dlqr(p.A, p.B, p.Q, p.R, p.N, method="scipy")
+    H, _, _ = control.dlqe(p.A, p.Bw, p.C, p.W, p.V, method="scipy")
     m, q = p.n_inputs, p.n_outputs
     ys, us = [f"y{i}" for i in range(q)], [f"u{i}" for i in range(m)]
-    estimator = control.ss(p.A - L @ p.C, np.hstack([L, p.B - L @ p.D]), -K, np.zeros((m, q + m)), p.Ts,
+    estimator = control.ss(p.A - H @ p.C, np.hstack([H, p.B - H @ p.D]), -F, np.zeros((m, q + m)), p.Ts,
                            inputs=ys + us, outputs=us, name="estimator")
     # The estimator's output u feeds its own input u (connected by name).
     return control.interconnect([estimator], inplist=ys, outlist=us)
@@ -49,10 +49,10 @@ def _python_control_lqg(p: problems.Problem) -> control.StateSpace:
 def test_lqg_with_feedthrough_is_python_controls(name):
     p = _with_feedthrough(name)
     sol = lqg_solution(p)
-    K, _, _ = control.dlqr(p.A, p.B, p.Q, p.R, p.N, method="scipy")
-    L, _, _ = control.dlqe(p.A, p.Bw, p.C, p.W, p.V, method="scipy")
-    np.testing.assert_allclose(sol.K, K, rtol=1e-10)
-    np.testing.assert_allclose(sol.L, L, rtol=1e-9, atol=1e-12 * np.abs(L).max())
+    F, _, _ = control.dlqr(p.A, p.B, p.Q, p.R, p.N, method="scipy")
+    H, _, _ = control.dlqe(p.A, p.Bw, p.C, p.W, p.V, method="scipy")
+    np.testing.assert_allclose(sol.F, F, rtol=1e-10)
+    np.testing.assert_allclose(sol.H, H, rtol=1e-9, atol=1e-12 * np.abs(H).max())
     ours, ref = sol.controller.to_statespace(), _python_control_lqg(p)
     for theta in (1e-3, 0.1, 0.7, 2.0, 3.1):
         z = np.exp(1j * theta)

@@ -12,8 +12,8 @@ from bench.kernel.margins import disk_margin, sensitivity_disk_margin
 
 
 def _lqr_alpha(p):
-    """Disk margin of the LQR loop broken at the input, u = -K x (L = K (zI - A)^-1 B)."""
-    return disk_margin(control.ss(p.A, p.B, lqg_solution(p).K, 0, p.Ts))
+    """Disk margin of the LQR loop broken at the input, u = -F x (L = F (zI - A)^-1 B)."""
+    return disk_margin(control.ss(p.A, p.B, lqg_solution(p).F, 0, p.Ts))
 
 
 def _run(p, q, form):
@@ -51,12 +51,12 @@ def test_current_form_recovers_lqr_loop_on_minimum_phase_flexible():
     assert _run(p, 1e4, "current").alpha == pytest.approx(_lqr_alpha(p), rel=1e-3)
 
 
-def test_delayed_limit_is_lqr_sensitivity_times_one_plus_KB_over_z():
-    # Derived in docs/baselines.md: S_rec = S_LQR (I + z^-1 K B) for the predictor form.
+def test_delayed_limit_is_lqr_sensitivity_times_one_plus_FB_over_z():
+    # Derived in docs/baselines.md: S_rec = S_LQR (I + z^-1 F B) for the predictor form.
     p = problems.get("flexible")
-    K = lqg_solution(p).K
-    S_lqr = control.feedback(control.ss([], [], [], [[1.0]], p.Ts), control.ss(p.A, p.B, K, 0, p.Ts))
-    S = S_lqr * control.ss([[0.0]], [[1.0]], K @ p.B, [[1.0]], p.Ts)
+    F = lqg_solution(p).F
+    S_lqr = control.feedback(control.ss([], [], [], [[1.0]], p.Ts), control.ss(p.A, p.B, F, 0, p.Ts))
+    S = S_lqr * control.ss([[0.0]], [[1.0]], F @ p.B, [[1.0]], p.Ts)
     predicted = sensitivity_disk_margin(S.A, S.B, S.C, S.D, p.Ts).alpha
     assert _run(p, 1e4, "delayed").alpha == pytest.approx(predicted, rel=1e-3)
     assert predicted < _lqr_alpha(p)  # the predictor form does not recover the LQR loop

@@ -40,8 +40,8 @@ def test_doyle_lqg_matches_the_seed(doyle):
     sol = lqg_solution(doyle)
     ref = doyle.reference
     # The seed computed with unrounded matrices and printed 4-decimal ones: 0.3% covers the rounding.
-    np.testing.assert_allclose(sol.K, ref["K"], rtol=3e-3)
-    np.testing.assert_allclose(sol.L, ref["L"], rtol=3e-3)
+    np.testing.assert_allclose(sol.F, ref["K"], rtol=3e-3)  # the seed's K and L are F and H
+    np.testing.assert_allclose(sol.H, ref["L"], rtol=3e-3)
     s = bench.score(doyle, sol.controller)
     assert s.stable
     assert float(f"{s.cost:.4g}") == ref["J_lqg"]  # 1.373e5 to 4 significant digits
@@ -55,8 +55,8 @@ def test_doyle_lqg_matches_the_seed(doyle):
 def test_flexible_lqg_matches_the_seed(flexible):
     sol = lqg_solution(flexible)
     ref = flexible.reference
-    np.testing.assert_allclose(sol.K, ref["K"], atol=5e-4)  # 3 digits as printed
-    np.testing.assert_allclose(sol.L, ref["L"], atol=5e-4)
+    np.testing.assert_allclose(sol.F, ref["K"], atol=5e-4)  # 3 digits as printed
+    np.testing.assert_allclose(sol.H, ref["L"], atol=5e-4)
     s = bench.score(flexible, sol.controller)
     assert round(s.cost, 5) == ref["J_lqg"]
     assert s.m_d == pytest.approx(ref["m_d"], abs=3e-4)
@@ -98,11 +98,11 @@ def test_lqg_gains_agree_with_scipy_dare(name):
     p = problems.get(name)
     sol = lqg_solution(p)
     Pc = scipy.linalg.solve_discrete_are(p.A, p.B, p.Q, p.R)
-    K = np.linalg.solve(p.B.T @ Pc @ p.B + p.R, p.B.T @ Pc @ p.A)
+    F = np.linalg.solve(p.B.T @ Pc @ p.B + p.R, p.B.T @ Pc @ p.A)
     Pe = scipy.linalg.solve_discrete_are(p.A.T, p.C.T, p.Bw @ p.W @ p.Bw.T, p.V)
-    L = p.A @ Pe @ p.C.T @ np.linalg.inv(p.C @ Pe @ p.C.T + p.V)
-    np.testing.assert_allclose(sol.K, K, rtol=1e-8, atol=1e-10)
-    np.testing.assert_allclose(sol.L, L, rtol=1e-8, atol=1e-10)
+    H = p.A @ Pe @ p.C.T @ np.linalg.inv(p.C @ Pe @ p.C.T + p.V)
+    np.testing.assert_allclose(sol.F, F, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(sol.H, H, rtol=1e-8, atol=1e-10)
 
 
 @pytest.mark.parametrize("name", ["doyle", "flexible"])

@@ -52,17 +52,17 @@ def test_the_affine_maps_equal_the_closed_loop_of_the_realised_controller(name, 
     sol = lqg_solution(P)
     basis = youla.Basis(poles=(0.3, 0.8, 0.95), current=current)
     q = np.random.default_rng(0).normal(size=basis.size * P.n_inputs * P.n_outputs) * 0.1
-    K = youla.controller(P.A, P.B, P.C, sol.K, sol.L, basis, q, P.Ts)
+    K = youla.controller(P.A, P.B, P.C, sol.F, sol.H, basis, q, P.Ts)
     assert K.order == P.n_states + 3 * P.n_outputs and K.is_delayed != current
     w = np.array([0.0, 1e-3, 0.05, 0.7, np.pi])
     for channel in (disk_channel(P), h2_channel(P)):
-        a, M = youla.frequency_coefficients(youla.youla_maps(channel, sol.K, sol.L), basis, w)
+        a, M = youla.frequency_coefficients(youla.youla_maps(channel, sol.F, sol.H), basis, w)
         Acl, Bcl, Ccl, Dcl = channel.close(K)  # the generalised plant closed by the realised controller
         direct = freqresp(Acl, Bcl, Ccl, Dcl, np.exp(1j * w)).transpose(0, 2, 1).reshape(len(w), -1)
         assert np.max(np.abs(a + M @ q - direct)) <= 1e-9 * np.max(np.abs(direct))
     # and the disk channel is the scorer's own input sensitivity minus I/2
     S = freqresp(*input_sensitivity(closed_loop(P, K)), np.exp(1j * w)) - 0.5 * np.eye(P.n_inputs)
-    a, M = youla.frequency_coefficients(youla.youla_maps(disk_channel(P), sol.K, sol.L), basis, w)
+    a, M = youla.frequency_coefficients(youla.youla_maps(disk_channel(P), sol.F, sol.H), basis, w)
     S = S.transpose(0, 2, 1).reshape(len(w), -1)
     assert np.max(np.abs(a + M @ q - S)) <= 1e-9 * np.max(np.abs(S))  # |S| reaches 1.5e3 at w = 0 on Doyle
 
@@ -72,11 +72,11 @@ def test_the_quadratic_is_the_scorers_exact_cost(name):
     P = problems.get(name)
     sol = lqg_solution(P)
     basis = youla.Basis(poles=(0.5, 0.9, 0.0, 0.99), current=True)
-    quad = youla.h2_quadratic(youla.youla_maps(h2_channel(P), sol.K, sol.L), basis)
+    quad = youla.h2_quadratic(youla.youla_maps(h2_channel(P), sol.F, sol.H), basis)
     rng = np.random.default_rng(1)
     for _ in range(3):
         q = rng.normal(size=basis.size * P.n_inputs * P.n_outputs) * 0.05
-        J = exact_cost(P, youla.controller(P.A, P.B, P.C, sol.K, sol.L, basis, q, P.Ts))
+        J = exact_cost(P, youla.controller(P.A, P.B, P.C, sol.F, sol.H, basis, q, P.Ts))
         # both are exact (Lyapunov) computations; 1e-13 was measured, 1e-9 leaves room for conditioning
         assert quad(q) == pytest.approx(J, rel=1e-9)
 
@@ -86,7 +86,7 @@ def test_around_the_lqg_controller_the_delayed_cost_has_no_linear_term():
     for name in ("doyle", "flexible", "distillation"):
         P = problems.get(name)
         sol = lqg_solution(P)
-        quad = youla.h2_quadratic(youla.youla_maps(h2_channel(P), sol.K, sol.L), youla.Basis((0.5, 0.9)))
+        quad = youla.h2_quadratic(youla.youla_maps(h2_channel(P), sol.F, sol.H), youla.Basis((0.5, 0.9)))
         assert quad.j0 == pytest.approx(sol.cost, rel=1e-10)
         assert np.max(np.abs(quad.d)) <= 1e-10 * sol.cost
 
@@ -95,14 +95,14 @@ def test_around_another_central_controller_the_unconstrained_optimum_approaches_
     P = problems.get("flexible")
     sol = lqg_solution(P)
     # a poorly tuned observer-based controller: ten times the state weight, unit process noise
-    K = stabilising_dare(P.A, P.B, 10.0 * P.Q, P.R, P.N)[1]
-    L = stabilising_dare(P.A.T, P.C.T, np.eye(P.n_states), P.V, np.zeros((P.n_states, P.n_outputs)))[1].T
-    maps = youla.youla_maps(h2_channel(P), K, L)
+    F = stabilising_dare(P.A, P.B, 10.0 * P.Q, P.R, P.N)[1]
+    H = stabilising_dare(P.A.T, P.C.T, np.eye(P.n_states), P.V, np.zeros((P.n_states, P.n_outputs)))[1].T
+    maps = youla.youla_maps(h2_channel(P), F, H)
     costs = []
     for n in (4, 16, 64):
         quad = youla.h2_quadratic(maps, youla.laguerre(n, 0.95))
-        q = np.linalg.lstsq(quad.H, -quad.d, rcond=None)[0]
-        J = exact_cost(P, youla.controller(P.A, P.B, P.C, K, L, youla.laguerre(n, 0.95), q, P.Ts))
+        q = np.linalg.lstsq(quad.Hq, -quad.d, rcond=None)[0]
+        J = exact_cost(P, youla.controller(P.A, P.B, P.C, F, H, youla.laguerre(n, 0.95), q, P.Ts))
         assert quad(q) == pytest.approx(J, rel=1e-8)
         costs.append(J / sol.cost)
     assert costs[0] > costs[1] > costs[2] >= 1.0 - 1e-9
@@ -112,8 +112,8 @@ def test_around_another_central_controller_the_unconstrained_optimum_approaches_
 def test_a_central_controller_that_does_not_stabilise_is_refused():
     P = problems.get("doyle")
     sol = lqg_solution(P)
-    with pytest.raises(InvalidDataError, match="K"):
-        youla.youla_maps(h2_channel(P), np.zeros_like(sol.K), sol.L)
+    with pytest.raises(InvalidDataError, match="F"):
+        youla.youla_maps(h2_channel(P), np.zeros_like(sol.F), sol.H)
 
 
 def test_a_target_below_the_lqg_margin_gives_lqg():

@@ -1,9 +1,11 @@
 """The plant-controller interconnection: closed-loop matrices, noise inputs, cost output, S_i.
 
-With ``y = C x + D u + v`` and ``u = CK z + DK y + d`` (``d`` a test input at the plant input),
-``u = F (DK C x + CK z + DK v + d)`` where ``F = (I - DK D)^-1``. On the stacked state
-``xi = [x; z]`` this gives ``xi+ = Acl xi + Bw_cl w + Bv_cl v + Bd_cl d`` and
-``u = Ux xi + Uv v + F d``. Everything the scorer needs is read off these matrices.
+With ``y = C x + D u + v`` and ``u = CK z + DK y + d`` (``d`` a test input at the plant input,
+where the loop ``L = -K P`` is broken), ``u = Ud (DK C x + CK z + DK v + d)`` where
+``Ud = (I - DK D)^-1``. On the stacked state ``xi = [x; z]`` this gives
+``xi+ = Acl xi + Bw_cl w + Bv_cl v + Bd_cl d`` and ``u = Ux xi + Uv v + Ud d``; the map ``d -> u`` is
+the input sensitivity ``S_i = (I + L)^-1 = (Acl, Bd_cl, Ux, Ud)``. Everything the scorer needs is
+read off these matrices.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ class ClosedLoop:
     Bd_cl: np.ndarray
     Ux: np.ndarray
     Uv: np.ndarray
-    F: np.ndarray
+    Ud: np.ndarray
     n_plant: int
 
     def state_noise(self, W: np.ndarray, V: np.ndarray, S: np.ndarray | None = None) -> np.ndarray:
@@ -39,16 +41,16 @@ class ClosedLoop:
         return out
 
     def cost_weight(self, Q: np.ndarray, R: np.ndarray, N: np.ndarray | None = None) -> np.ndarray:
-        """``M`` with ``x'Qx + 2x'Nu + u'Ru = xi' M xi`` when ``v = 0`` (seed appendix, Eq. SSCost);
-        ``N`` zero when omitted."""
+        """The closed-loop stage-cost weight ``Q_cl`` with ``x'Qx + 2x'Nu + u'Ru = xi' Q_cl xi`` when
+        ``v = 0`` (seed appendix, Eq. SSCost); ``N`` zero when omitted."""
         n = self.n_plant
-        M = self.Ux.T @ R @ self.Ux
-        M[:n, :n] += Q
+        Q_cl = self.Ux.T @ R @ self.Ux
+        Q_cl[:n, :n] += Q
         if N is not None and np.any(N):
             NU = N @ self.Ux
-            M[:n, :] += NU
-            M[:, :n] += NU.T
-        return M
+            Q_cl[:n, :] += NU
+            Q_cl[:, :n] += NU.T
+        return Q_cl
 
     def spectral_radius(self) -> float:
         """Largest eigenvalue modulus of ``Acl``; the loop is stable iff it is < 1."""
@@ -77,14 +79,14 @@ def interconnect(A: np.ndarray, B: np.ndarray, Bw: np.ndarray, C: np.ndarray, D:
         IDD = np.eye(m) - K.DK @ D
         if np.linalg.cond(IDD) > 1e12:
             raise InvalidControllerError("controller.DK", "I - DK D is singular: the loop is ill-posed")
-        F = np.linalg.inv(IDD)
+        Ud = np.linalg.inv(IDD)
     else:
-        F = np.eye(m)
-    Ux = F @ np.hstack([K.DK @ C, K.CK])
-    Uv = F @ K.DK
+        Ud = np.eye(m)
+    Ux = Ud @ np.hstack([K.DK @ C, K.CK])
+    Uv = Ud @ K.DK
     Yx = np.hstack([C, np.zeros((p, k))]) + D @ Ux
     Yv = np.eye(p) + D @ Uv
-    Yd = D @ F
+    Yd = D @ Ud
     Bx = np.vstack([B, np.zeros((k, m))])
     Bz = np.vstack([np.zeros((n, p)), K.BK])
     Acl = np.block([[A, np.zeros((n, k))], [np.zeros((k, n)), K.AK]]) + Bx @ Ux + Bz @ Yx
@@ -92,9 +94,9 @@ def interconnect(A: np.ndarray, B: np.ndarray, Bw: np.ndarray, C: np.ndarray, D:
         Acl=Acl,
         Bw_cl=np.vstack([Bw, np.zeros((k, Bw.shape[1]))]),
         Bv_cl=Bx @ Uv + Bz @ Yv,
-        Bd_cl=Bx @ F + Bz @ Yd,
+        Bd_cl=Bx @ Ud + Bz @ Yd,
         Ux=Ux,
         Uv=Uv,
-        F=F,
+        Ud=Ud,
         n_plant=n,
     )

@@ -1,8 +1,10 @@
 """One controller type for every method: discrete-time ``z+ = AK z + BK y``, ``u = CK z + DK y``.
 
-The default ``DK = 0`` is the seed's delayed form (``u_t`` depends on ``y_0..y_{t-1}``). The
-sign is inside the matrices: LQG is ``AK = A - B K - L C``, ``BK = L``, ``CK = -K``. A static
-output feedback is a controller of order zero (empty ``AK``) with only ``DK``.
+The default ``DK = 0`` is the seed's delayed form (``u_t`` depends on ``y_0..y_{t-1}``); ``DK != 0``
+is the current form (``u_t`` also reads ``y_t``). The sign is inside the matrices (the loop at the
+plant input is ``L = -K P``): LQG is ``AK = A - B F - H C``, ``BK = H``, ``CK = -F`` with the LQR
+gain ``F`` and the Kalman predictor gain ``H`` (docs/conventions.md). A static output feedback is a
+controller of order zero (empty ``AK``) with only ``DK``.
 """
 
 from __future__ import annotations
@@ -97,10 +99,10 @@ class Controller:
         """The same control law for a plant with feedthrough ``y = C x + D u + v``.
 
         ``self`` reads the shifted measurement ``y - D u`` (which it can form, since it knows ``u``).
-        With ``F = (I + DK D)^-1`` the returned controller, reading ``y``, is
-        ``AK - BK D F CK``, ``BK (I - D F DK)``, ``F CK``, ``F DK`` (the loop shift of Safonov, Limebeer
-        & Chiang, 'Simplifying the H-infinity theory via loop-shifting', IJC 50(6), 1989). A delayed
-        controller stays delayed (``F = I``, only ``AK`` changes).
+        With ``Phi = (I + DK D)^-1`` the returned controller, reading ``y``, is
+        ``AK - BK D Phi CK``, ``BK (I - D Phi DK)``, ``Phi CK``, ``Phi DK`` (the loop shift of Safonov,
+        Limebeer & Chiang, 'Simplifying the H-infinity theory via loop-shifting', IJC 50(6), 1989). A
+        delayed controller stays delayed (``Phi = I``, only ``AK`` changes).
 
         Raises
         ------
@@ -113,8 +115,8 @@ class Controller:
         IDD = np.eye(self.n_inputs) + self.DK @ D
         if np.linalg.cond(IDD) > 1e12:
             raise InvalidControllerError("DK", "I + DK D is singular: the controller cannot absorb the feedthrough")
-        F = np.linalg.inv(IDD)
-        CK, DK = F @ self.CK, F @ self.DK
+        Phi = np.linalg.inv(IDD)
+        CK, DK = Phi @ self.CK, Phi @ self.DK
         return Controller(AK=self.AK - self.BK @ D @ CK, BK=self.BK - self.BK @ D @ DK, CK=CK, DK=DK, dt=self.dt)
 
     def to_statespace(self) -> "control.StateSpace":  # noqa: F821

@@ -1,7 +1,7 @@
 """The one scorer: every method's controller becomes numbers here and nowhere else.
 
 `score` checks closed-loop stability (spectral radius), computes the exact LQG cost from the
-closed-loop Lyapunov equation (seed appendix: ``J = tr(M X)``), the disk margins at the plant
+closed-loop Lyapunov equation (seed appendix: ``J = tr(Q_cl X)``), the disk margins at the plant
 input (loop-at-a-time and, for several inputs, all channels at once) and the classical margins of
 each input loop. An unstable loop is a result (``stable=False``, cost ``inf``, margins 0), never an
 exception.
@@ -49,9 +49,10 @@ class Scores:
     cost : float
         Exact average LQG cost ``lim 1/T E sum(x'Qx + 2x'Nu + u'Ru)``; ``inf`` if unstable.
     cost_ratio : float
-        ``cost / J_lqg`` with ``J_lqg`` the problem's optimal (delayed-form) LQG cost.
+        ``J / J_LQG`` with ``J_LQG`` the problem's optimal (delayed-form) LQG cost; ``inf`` if unstable.
     alpha, m_d : float
-        Symmetric disk margin at the plant input and the seed's ``m_d = (2+alpha)/(2-alpha)``.
+        Symmetric disk margin ``alpha`` at the plant input and the disk gain margin
+        ``m_d = (2+alpha)/(2-alpha)`` (the seed's "disk margin"); 0 and 1 for an unstable loop.
         For several inputs: all channels varying at once, the certified lower bound
         ``alpha_multiloop_low`` (see `bench.kernel.margins.multiloop_disk_margin`).
     disk_gain_low, disk_gain_high, disk_phase_margin_deg : float
@@ -127,9 +128,9 @@ def exact_cost(problem: "Problem", controller: Controller,  # noqa: F821
     ``input_gain`` (one per input channel) multiplies the plant input, i.e. ``B`` and ``D`` by column
     (the seed's input perturbation ``Delta``); the cost weights still see the controller's ``u``.
 
-    ``J = tr(M X) + tr(Uv' R Uv V)`` where ``X = Acl X Acl' + Bw W Bw' + Bv V Bv' + Bw S Bv' +
+    ``J = tr(Q_cl X) + tr(Uv' R Uv V)`` where ``X = Acl X Acl' + Bw W Bw' + Bv V Bv' + Bw S Bv' +
     Bv S' Bw'`` is the stationary closed-loop covariance (seed appendix, Eq. SSCost; ``S = E[w v']``),
-    ``M`` the stage-cost weight with the cross weight ``N`` (`ClosedLoop.cost_weight`), and the last
+    ``Q_cl`` the closed-loop stage-cost weight with the cross weight ``N`` (`ClosedLoop.cost_weight`), and the last
     term is the direct sensor-noise feedthrough of a non-delayed controller (the state ``xi_k`` is
     independent of ``v_k``, so ``N`` adds no direct term).
     """
@@ -142,14 +143,14 @@ def exact_cost(problem: "Problem", controller: Controller,  # noqa: F821
 
 def _cost_of(cl: ClosedLoop, problem: "Problem", form: SchurForm) -> float:  # noqa: F821
     X = dlyap_schur(form, cl.state_noise(problem.W, problem.V, problem.S))
-    M = cl.cost_weight(problem.Q, problem.R, problem.N)
-    # tr(M X) as an elementwise sum (X symmetric): O(n^2), not a matrix product.
-    return float(np.sum(M * X) + np.trace(cl.Uv.T @ problem.R @ cl.Uv @ problem.V))
+    Q_cl = cl.cost_weight(problem.Q, problem.R, problem.N)
+    # tr(Q_cl X) as an elementwise sum (X symmetric): O(n^2), not a matrix product.
+    return float(np.sum(Q_cl * X) + np.trace(cl.Uv.T @ problem.R @ cl.Uv @ problem.V))
 
 
 def input_sensitivity(cl: ClosedLoop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Realisation ``(A, B, C, D)`` of ``S_i`` from a plant-input disturbance to the plant input."""
-    return cl.Acl, cl.Bd_cl, cl.Ux, cl.F
+    return cl.Acl, cl.Bd_cl, cl.Ux, cl.Ud
 
 
 def score(problem: "Problem", controller: Controller, *, monte_carlo: "MonteCarlo | None" = None) -> Scores:  # noqa: F821
@@ -246,7 +247,7 @@ class Reference:
     Attributes
     ----------
     cost : float
-        ``J_lqg``, the optimal (delayed-form) LQG cost; ``cost_ratio`` is relative to it.
+        ``J_LQG``, the optimal (delayed-form) LQG cost; ``cost_ratio`` is relative to it.
     m_d : float
         The optimal LQG controller's disk gain margin ``m_d`` at the plant input (scored by `score`).
     """

@@ -175,7 +175,7 @@ def exact_peak(problem: Any, controllers: Sequence[Controller]) -> Peak:
         cl = closed_loop(problem, K)
         if cl.spectral_radius() >= 1.0:
             continue
-        dm = sensitivity_disk_margin(cl.Acl, cl.Bd_cl, cl.Ux, cl.F, problem.Ts)
+        dm = sensitivity_disk_margin(cl.Acl, cl.Bd_cl, cl.Ux, cl.Ud, problem.Ts)
         value[i] = 1.0 / dm.alpha if dm.alpha > 0 else math.inf
         freq[i] = float(dm.frequency) * problem.Ts
     return Peak(value, freq)

@@ -3,19 +3,20 @@
 Central controller
 ------------------
 For a generalised plant (`bench.toolkit.generalized_plant.GeneralizedPlant`, ``D22 = 0``) and any
-gains ``K``, ``L`` with ``A - B2 K`` and ``A - L C2`` Schur (the LQG gains by default), the
-observer-based controller with a Youla parameter ``Q``::
+gains ``F``, ``H`` with ``A - B2 F`` and ``A - H C2`` Schur (the LQR and Kalman predictor gains of
+LQG by default, docs/conventions.md), the observer-based controller with a Youla parameter ``Q``
+(a stable transfer function, not the state weight)::
 
-    xh+ = A xh + B2 u + L r,    r = y - C2 xh,    u = -K xh + Q r
+    xh+ = A xh + B2 u + H r,    r = y - C2 xh,    u = -F xh + Q r
 
 stabilises the plant for every stable ``Q``, and every stabilising controller arises this way
 (Youla, Jabr & Bongiorno 1976; Zhou, Doyle & Glover, *Robust and Optimal Control*, 1996, Thm 12.8,
 discrete time alike). ``Q`` strictly proper gives a strictly proper (delayed) controller. With
 ``e = x - xh`` the loop is::
 
-    e+ = (A - L C2) e + (B1 - L D21) w,      r = C2 e + D21 w                          (T3: w -> r)
-    x+ = (A - B2 K) x + B2 K e + B2 Q r + B1 w,
-    z  = (C1 - D12 K) x + D12 K e + D12 Q r + D11 w                                   (T2: Q r -> z)
+    e+ = (A - H C2) e + (B1 - H D21) w,      r = C2 e + D21 w                          (T3: w -> r)
+    x+ = (A - B2 F) x + B2 F e + B2 Q r + B1 w,
+    z  = (C1 - D12 F) x + D12 F e + D12 Q r + D11 w                                   (T2: Q r -> z)
 
 so ``T_zw(Q) = T1 + T2 Q T3`` with ``T1`` the central loop (`YoulaMaps`): affine in ``Q``.
 
@@ -33,7 +34,7 @@ Exact quadratic cost
 --------------------
 ``vec(T2 Q_k T3) = (T3^T kron T2) vec Q_k``, so ``vec T(q) = vec T1 + G q`` with the fixed stable
 system ``G = (I kron T2)(T3^T kron I_m)(Phi^T kron I_pm)`` and the squared H2 norm is the quadratic
-``J(q) = j0 + 2 d'q + q' H q`` whose coefficients are the blocks of the input Gram matrix
+``J(q) = j0 + 2 d'q + q' Hq q`` whose coefficients are the blocks of the input Gram matrix
 ``D'D + B' Wo B`` of the system ``[G, vec T1]`` (one discrete Lyapunov equation for its
 observability Gramian ``Wo``; `h2_quadratic`).
 """
@@ -132,26 +133,26 @@ class YoulaMaps:
         return self.T1[2].shape[0], self.T1[1].shape[1], self.T2[1].shape[1], self.T3[2].shape[0]
 
 
-def youla_maps(P: GeneralizedPlant, K: np.ndarray, L: np.ndarray) -> YoulaMaps:
-    """The affine closed-loop maps of ``P`` around the central controller with gains ``K``, ``L``.
+def youla_maps(P: GeneralizedPlant, F: np.ndarray, H: np.ndarray) -> YoulaMaps:
+    """The affine closed-loop maps of ``P`` around the central controller with gains ``F``, ``H``.
 
     Raises
     ------
     InvalidDataError
-        Naming ``K`` or ``L`` when ``A - B2 K`` or ``A - L C2`` is not Schur (the central
+        Naming ``F`` or ``H`` when ``A - B2 F`` or ``A - H C2`` is not Schur (the central
         controller must stabilise for the parametrisation to hold).
     """
     A, B1, B2, C1, C2, D11, D12, D21 = P.A, P.B1, P.B2, P.C1, P.C2, P.D11, P.D12, P.D21
-    AK, AL = A - B2 @ K, A - L @ C2
-    if not is_schur(AK):
-        raise InvalidDataError("K", "A - B2 K must be Schur (the central state feedback must stabilise)")
-    if not is_schur(AL):
-        raise InvalidDataError("L", "A - L C2 must be Schur (the central observer must be stable)")
+    AF, AH = A - B2 @ F, A - H @ C2
+    if not is_schur(AF):
+        raise InvalidDataError("F", "A - B2 F must be Schur (the central state feedback must stabilise)")
+    if not is_schur(AH):
+        raise InvalidDataError("H", "A - H C2 must be Schur (the central observer must be stable)")
     n = A.shape[0]
-    A1 = np.block([[AK, B2 @ K], [np.zeros((n, n)), AL]])
-    T1 = (A1, np.vstack([B1, B1 - L @ D21]), np.hstack([C1 - D12 @ K, D12 @ K]), D11)
-    T2 = (AK, B2, C1 - D12 @ K, D12)
-    T3 = (AL, B1 - L @ D21, C2, D21)
+    A1 = np.block([[AF, B2 @ F], [np.zeros((n, n)), AH]])
+    T1 = (A1, np.vstack([B1, B1 - H @ D21]), np.hstack([C1 - D12 @ F, D12 @ F]), D11)
+    T2 = (AF, B2, C1 - D12 @ F, D12)
+    T3 = (AH, B1 - H @ D21, C2, D21)
     return YoulaMaps(T1=T1, T2=T2, T3=T3, dt=P.dt)
 
 
@@ -201,21 +202,21 @@ def coefficient_system(maps: YoulaMaps, basis: Basis) -> Realisation:
 
 @dataclass(frozen=True)
 class QuadraticCost:
-    """``J(q) = j0 + 2 d'q + q' H q``: the exact squared H2 norm of ``T(q)``."""
+    """``J(q) = j0 + 2 d'q + q' Hq q``: the exact squared H2 norm of ``T(q)``."""
 
     j0: float
     d: np.ndarray
-    H: np.ndarray
+    Hq: np.ndarray
 
     def __call__(self, q: np.ndarray) -> float:
         q = np.asarray(q, dtype=float)
-        return float(self.j0 + 2.0 * self.d @ q + q @ self.H @ q)
+        return float(self.j0 + 2.0 * self.d @ q + q @ self.Hq @ q)
 
     def least_squares(self, rel_cut: float = 1e-13) -> tuple[np.ndarray, np.ndarray, float]:
-        """``(R, c, floor)`` with ``J(q) = floor + ||R q + c||^2`` (``H = R'R`` by eigendecomposition;
+        """``(R, c, floor)`` with ``J(q) = floor + ||R q + c||^2`` (``Hq = R'R`` by eigendecomposition;
         eigenvalues below ``rel_cut`` times the largest are dropped, and with them the part of ``d``
         outside the range, which is zero in exact arithmetic)."""
-        lam, V = np.linalg.eigh(0.5 * (self.H + self.H.T))
+        lam, V = np.linalg.eigh(0.5 * (self.Hq + self.Hq.T))
         keep = lam > rel_cut * max(lam.max(), 1e-300)
         lam, V = lam[keep], V[:, keep]
         R = np.sqrt(lam)[:, None] * V.T
@@ -228,7 +229,7 @@ def h2_quadratic(maps: YoulaMaps, basis: Basis) -> QuadraticCost:
 
     The input Gram matrix ``D'D + B' Wo B`` of ``[G, vec T1]`` (``Wo = A' Wo A + C'C``, one
     discrete Lyapunov solve, `bench.kernel.lti.dlyap`) has the blocks
-    ``[[H, d], [d', j0]]``: ``H_ab = <G_a, G_b>`` and ``d_a = <G_a, vec T1>`` (H2 inner products,
+    ``[[Hq, d], [d', j0]]``: ``Hq_ab = <G_a, G_b>`` and ``d_a = <G_a, vec T1>`` (H2 inner products,
     ``sum_t g_a(t)' g_b(t)`` of the impulse responses).
     """
     G = coefficient_system(maps, basis)
@@ -240,7 +241,7 @@ def h2_quadratic(maps: YoulaMaps, basis: Basis) -> QuadraticCost:
     Wo = dlyap(A.T, C.T @ C)
     gram = D.T @ D + B.T @ Wo @ B
     gram = 0.5 * (gram + gram.T)
-    return QuadraticCost(j0=float(gram[-1, -1]), d=gram[:-1, -1].copy(), H=gram[:-1, :-1].copy())
+    return QuadraticCost(j0=float(gram[-1, -1]), d=gram[:-1, -1].copy(), Hq=gram[:-1, :-1].copy())
 
 
 def frequency_coefficients(maps: YoulaMaps, basis: Basis, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -267,14 +268,14 @@ def q_matrices(q: np.ndarray, basis: Basis, m: int, p: int) -> np.ndarray:
     return q.reshape(basis.size, p, m).transpose(0, 2, 1)
 
 
-def controller(A: np.ndarray, B2: np.ndarray, C2: np.ndarray, K: np.ndarray, L: np.ndarray, basis: Basis,
+def controller(A: np.ndarray, B2: np.ndarray, C2: np.ndarray, F: np.ndarray, H: np.ndarray, basis: Basis,
                q: np.ndarray, dt: float) -> Controller:
-    """The controller of the central gains ``K``, ``L`` and ``Q = sum_k Q_k phi_k`` (order ``n + N p``).
+    """The controller of the central gains ``F``, ``H`` and ``Q = sum_k Q_k phi_k`` (order ``n + N p``).
 
     With ``Q = CQ (zI - AQ)^-1 BQ + DQ`` (``AQ = A_phi kron I_p``, ``BQ = B_phi kron I_p``,
     ``[CQ, DQ] = [Q_0 .. Q_N] [C_phi kron I_p, D_phi kron I_p]``) and ``r = y - C2 xh``, the state
-    ``[xh; xi]`` obeys ``xh+ = (A - L C2 - B2 K - B2 DQ C2) xh + B2 CQ xi + (L + B2 DQ) y``,
-    ``xi+ = -BQ C2 xh + AQ xi + BQ y`` and ``u = (-K - DQ C2) xh + CQ xi + DQ y``.
+    ``[xh; xi]`` obeys ``xh+ = (A - H C2 - B2 F - B2 DQ C2) xh + B2 CQ xi + (H + B2 DQ) y``,
+    ``xi+ = -BQ C2 xh + AQ xi + BQ y`` and ``u = (-F - DQ C2) xh + CQ xi + DQ y``.
     """
     m, p = B2.shape[1], C2.shape[0]
     Qk = q_matrices(q, basis, m, p)
@@ -283,8 +284,8 @@ def controller(A: np.ndarray, B2: np.ndarray, C2: np.ndarray, K: np.ndarray, L: 
     stack = np.hstack(list(Qk))  # [Q_0 .. Q_N], m x size p
     AQ, BQ = np.kron(Aphi, Ip), np.kron(Bphi, Ip)
     CQ, DQ = stack @ np.kron(Cphi, Ip), stack @ np.kron(Dphi, Ip)
-    Ax = A - L @ C2 - B2 @ K - B2 @ DQ @ C2
+    Ax = A - H @ C2 - B2 @ F - B2 @ DQ @ C2
     AK = np.block([[Ax, B2 @ CQ], [-BQ @ C2, AQ]])
-    BK = np.vstack([L + B2 @ DQ, BQ])
-    CK = np.hstack([-K - DQ @ C2, CQ])
+    BK = np.vstack([H + B2 @ DQ, BQ])
+    CK = np.hstack([-F - DQ @ C2, CQ])
     return Controller(AK=AK, BK=BK, CK=CK, DK=DQ, dt=dt)
