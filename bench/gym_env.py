@@ -34,8 +34,8 @@ normalised spaces and passes ``gymnasium.utils.env_checker.check_env`` without a
 Termination. An episode *terminates* when the plant state diverges: ``|x_{t+1}| > divergence
 rms_x`` with ``rms_x = sqrt(E|x|^2)`` under the optimal LQG controller (default `DIVERGENCE` =
 1000 such sizes; ``divergence=None`` never terminates). The terminating step's reward is
-``-(x_t'Qx_t + u_t'Ru_t) - penalty`` with ``penalty = N divergence^2 J_lqg``: the optimal cost
-scaled to a state ``divergence`` times its LQG size, for each of ``N`` steps, ``N`` the episode
+``-(x_t'Qx_t + u_t'Ru_t) - penalty`` with ``penalty = T divergence^2 J_LQG``: the optimal cost
+scaled to a state ``divergence`` times its LQG size, for each of ``T`` steps, ``T`` the episode
 length the environment knows (``max_steps``, else `DEFAULT_MAX_STEPS`, the registered
 ``TimeLimit``). Ending an episode early therefore never pays. ``info`` is ``{"diverged": True}`` on
 that step and empty otherwise. Otherwise episodes are *truncated* after ``max_episode_steps``

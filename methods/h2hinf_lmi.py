@@ -9,7 +9,7 @@ conservative: the returned controller's true cost is below the bound ``trace(Z)`
 margin above the target, and neither is the exact optimum of the mixed problem. The harness
 re-scores the controller. Each SDP's controller is certified by its closed loop, whatever the
 solver's status: stable, scored ``m_d >= target`` and exact cost (the scorer's) at most the SDP's
-bound ``trace(Z) J_lqg (1 + 1e-6)``; the cheapest certified scaling is kept (``solver_status`` reads
+bound ``trace(Z) J_LQG (1 + 1e-6)``; the cheapest certified scaling is kept (``solver_status`` reads
 e.g. ``"optimal_inaccurate, verified (disk scaling 10)"``), and if none is certified the method raises
 `MethodError` listing each scaling's status and numbers. A plant feedthrough ``D`` is loop-shifted:
 the SDPs are posed for ``y - D u`` and the controller shifted back to read ``y``.
@@ -122,7 +122,7 @@ class H2HinfLmi(ModelBasedMethod):
         gamma_t = (1.0 / alpha_t) * (1.0 - 1e-3) if math.isfinite(target) else 0.5
 
         j_ref = lqg_solution(problem).cost
-        # The H2 channel is normalised by sqrt(J_lqg). Scaling d by c and e by 1/c leaves
+        # The H2 channel is normalised by sqrt(J_LQG). Scaling d by c and e by 1/c leaves
         # ||S_i - I/2|| unchanged but changes how the common Lyapunov variable fits both
         # channels; the conservatism is reduced by trying a few c and keeping the cheapest
         # controller that the shared scorer finds meeting the target.

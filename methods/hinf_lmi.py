@@ -3,8 +3,8 @@
 The generalised plant (`bench.toolkit.generalized_plant.tradeoff_plant`) stacks the LQG channels
 (unit noises through ``Bw W^(1/2)`` and ``V^(1/2)`` in; ``Q^(1/2) x`` and ``R^(1/2) u`` out) with
 the disk-margin channel ``d -> e = S_i - I/2`` at the plant input. The parameter ``weight``
-multiplies the noise inputs by ``weight`` and the LQG outputs by ``weight / sqrt(J_lqg)``, so the
-closed loop is ``[[weight^2 T_zw / sqrt(J_lqg), weight T_zd / sqrt(J_lqg)], [weight T_ew, S_i - I/2]]``:
+multiplies the noise inputs by ``weight`` and the LQG outputs by ``weight / sqrt(J_LQG)``, so the
+closed loop is ``[[weight^2 T_zw / sqrt(J_LQG), weight T_zd / sqrt(J_LQG)], [weight T_ew, S_i - I/2]]``:
 small weights favour the disk margin, large ones the (H-infinity) LQG channels. ``gamma`` is
 minimised by the SDP itself (`bench.toolkit.lmi.min_gamma`: change of variables of Scherer, Gahinet &
 Chilali 1997, solved by cvxpy with Clarabel), and the controller is reconstructed from a

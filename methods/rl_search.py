@@ -4,8 +4,8 @@ Model-free: the method sees only the `bench.toolkit.environment.Environment` (si
 exact cost/gradient oracle ``env.policy_cost``); it never imports ``problems``.
 
 Algorithm (Venkataraman & Seiler, Algorithm 1, vectorised across initialisations)
-1. With a box ``H = [box_low, box_high]`` (the seed's problems carry theirs, `problems.Problem`'s ``settings``):
-   draw ``n_init`` parameter vectors uniformly in ``H`` with ``numpy.random.default_rng(seed)``.
+1. With a box ``[box_low, box_high]`` (the seed's hypercube; the seed's problems carry theirs, `problems.Problem`'s ``settings``):
+   draw ``n_init`` (the seed's ``N_ri``) parameter vectors uniformly in the box with ``numpy.random.default_rng(seed)``.
    The training objective is the expected cost over the perturbed plants of a draw, which is
    infinite unless the policy stabilises every one of them (an expectation over ``Delta`` is finite
    only if the loop is stable for all sampled ``Delta``). One batched nominal screen, then the
@@ -19,13 +19,13 @@ Algorithm (Venkataraman & Seiler, Algorithm 1, vectorised across initialisations
    number of chains (8 by default for these problems, with ``n_steps = 500``), not of random
    draws. Their first step size is ``1e-2 |theta| / |grad|`` (one percent of the policy), and
    ``scale`` is ignored (there is no box).
-2. Step all surviving chains together ``n_steps`` times (``theta`` may leave ``H``):
+2. Step all surviving chains together ``n_steps`` (the seed's ``N_ga``) times (``theta`` may leave the box):
    ``seed``: Algorithm 1 as printed, ``theta <- theta - step * grad`` with a fixed ``step`` on the
    plain gradient (``scale`` is ignored), no step is ever undone, and only the final chains are
    candidates in step 3 (the seed prints no step size; the `paper-seed` suites take the authors'
    published values, docs/rl-search.md).
-   ``fixed``: ``theta <- theta - step * P grad`` (``P = I`` for ``scale=none``;
-   ``scale=box``, the default, uses ``P = diag(w / max w)^2`` with ``w`` the box widths, i.e.
+   ``fixed``: ``theta <- theta - step * W_s grad`` (``W_s = I`` for ``scale=none``;
+   ``scale=box``, the default, uses ``W_s = diag(w / max w)^2`` with ``w`` the box widths, i.e.
    plain steps in box-normalised coordinates, which Doyle's badly scaled ``theta`` needs).
    ``backtracking`` (default): each chain keeps its own step size ``eta_i`` (initially ``step``);
    a trial ``theta - eta_i grad`` is accepted only if its expected cost on the same draw is finite
@@ -118,8 +118,8 @@ class RlSearch(ModelFreeMethod):
         "order": Param(0, "controller order (0: full order n if n <= 10, else 4)", low=0),
         "parametrisation": Param("auto", "form (auto by size)",
                                  choices=("auto",) + KINDS),
-        "box_low": Param((), "lower corner of the search box H (empty: discount annealing)"),
-        "box_high": Param((), "upper corner of the search box H (empty: discount annealing)"),
+        "box_low": Param((), "lower corner of the search box (empty: discount annealing)"),
+        "box_high": Param((), "upper corner of the search box (empty: discount annealing)"),
         "scale": Param("box", "step preconditioner: box-normalised coordinates, or plain gradient",
                        choices=("box", "none")),
         "anneal_steps": Param(1000, "no box: discount-annealing gradient steps per chain", low=1),

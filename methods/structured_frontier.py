@@ -25,7 +25,7 @@ Algorithm (what was measured to work; see docs/baselines.md)
    `bench.toolkit.environment.Environment`; ``n_screen`` is unused), the chains that reach
    discount 1 being the starts.
 2. From each start, SLSQP (scipy) in box-normalised coordinates ``u = (theta - c)/w`` (Doyle's
-   ``theta`` entries differ in scale by 200x; without a box ``c = 0``, ``w = 1``) on ``log(J/J_lqg)``
+   ``theta`` entries differ in scale by 200x; without a box ``c = 0``, ``w = 1``) on ``log(J/J_LQG)``
    with its exact gradient from the
    oracle. The H-infinity constraint is semi-infinite; it is imposed as
    ``1 - alpha_c |S_i(e^{j w_k}) - I/2| >= 0`` (largest singular value for several inputs) on a

@@ -4,7 +4,7 @@ Every stabilising controller is the LQG observer with a stable Youla parameter `
 (`bench.toolkit.youla`), and the closed-loop maps are affine in ``Q``. With ``Q = sum_k Q_k phi_k``
 over ``n_basis`` real-pole Takenaka-Malmquist functions the problem
 
-    minimise   J(q) / J_lqg = ||T_zw(q)||_2^2 / J_lqg            (exact convex quadratic, `h2_quadratic`)
+    minimise   J(q) / J_LQG = ||T_zw(q)||_2^2 / J_LQG            (exact convex quadratic, `h2_quadratic`)
     subject to sigma_max(S_i(q)(e^{j w}) - I/2) <= 1/alpha_t   for w in a frequency set,
 
 ``alpha_t = 2 (m_d - 1)/(m_d + 1)`` from the target ``m_d`` (seed: ``m_d = (2 + alpha)/(2 - alpha)``), is

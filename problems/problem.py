@@ -90,7 +90,7 @@ class Problem:
     origin : ContinuousOrigin, optional
         The continuous-time model and discretisation, when there is one.
     reference : mapping
-        Published reference values (``"J_lqg"``, ``"K"``, ``"L"``, ``"m_d"``, ...),
+        Published reference values (``"J_lqg"``, ``"K"``, ``"L"``, ``"m_d"``, ...; ``"K"`` and ``"L"`` are the seed's names of the LQR gain ``F`` and the Kalman predictor gain ``H``),
         as printed in the cited source.
     notes : str
         Choices made here (noise and cost data) and why.

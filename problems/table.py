@@ -1,7 +1,7 @@
 """The problem table of docs/problems.md: ``python -m problems.table`` prints it (markdown).
 
 One row per registered problem (order, inputs, outputs, ``Ts`` and why, noise and weights,
-regularisations, the optimal LQG cost and its disk margin), then the COMPleib plants that are not
+regularisations, the optimal LQG cost and its disk gain margin), then the COMPleib plants that are not
 posed and why. Scoring the largest plants' LQG loops takes a few minutes.
 """
 

@@ -124,7 +124,7 @@ def test_exact_cost_with_cross_weight_and_correlated_noise_matches_simulation(na
     p = problems.get(name)
     assert np.any(p.N) and np.any(p.S)
     K = lqg_solution(p).controller
-    ctrl = type(K)(AK=K.AK, BK=1.1 * K.BK, CK=K.CK, dt=K.dt)  # 2% (HE5), 2.5% (AC7) above J_lqg
+    ctrl = type(K)(AK=K.AK, BK=1.1 * K.BK, CK=K.CK, dt=K.dt)  # 2% (HE5), 2.5% (AC7) above J_LQG
     exact = exact_cost(p, ctrl)
     mean, hw = simulate_cost(closed_loop(p, ctrl), p, MonteCarlo(episodes=300, steps=4000, seed=3))
     assert abs(mean - exact) < hw * 3.29 / 1.96

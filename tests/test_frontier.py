@@ -76,7 +76,7 @@ def test_section_writes_figure_and_is_registered(tmp_path):
 
 def test_section_states_relative_targets_and_the_largest_margin(tmp_path):
     text = frontier.tradeoff_section(_with_reference(ROWS), tmp_path / "figures")
-    assert "LQG disk margin m_d_LQG = 1.001." in text
+    assert "LQG disk gain margin m_d_LQG = 1.001." in text
     assert "| series | x1.1 (m_d >= 1.101) | x1.25 (m_d >= 1.251) | x1.5 (m_d >= 1.501) | x2 (m_d >= 2.001) |" in text
     assert "| hinf-lmi | 2.3 | 3.7 | — | — |" in text
     assert "absolute margin levels" not in text

@@ -60,7 +60,7 @@ def test_doyle_frontier_feasible_monotone_and_below_rl_and_lmi(doyle_frontier):
         ratios.append(s.cost_ratio)
     assert all(a <= b for a, b in zip(ratios, ratios[1:]))
     # Reference numbers (docs/baselines.md): best rl-search trial with m_d >= 1.2
-    # had J/J_lqg = 2.74, hinf-lmi 2.338 at >= 1.2 and 3.721 at >= 1.4; h2hinf-lmi 2.454 at 1.2.
+    # had J/J_LQG = 2.74, hinf-lmi 2.338 at >= 1.2 and 3.721 at >= 1.4; h2hinf-lmi 2.454 at 1.2.
     r12, r14 = doyle_frontier[1.2][2].cost_ratio, doyle_frontier[1.4][2].cost_ratio
     assert r12 <= 2.338 and r12 <= 2.74
     assert r14 <= 3.721 and r14 <= 3.92

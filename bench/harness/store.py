@@ -14,7 +14,7 @@ Row format
   controller or policy scored by `bench.harness.submit`) and ``series`` (dict: ``label``, ``style``
   ``"pareto"``/``"points"``, ``split`` values, ``reference``; see `bench.toolkit.method.Series`), so
   that the report groups rows without knowing any method;
-- the problem's reference: ``lqg_cost`` (``J_lqg``) and ``lqg_m_d`` (the optimal LQG controller's
+- the problem's reference: ``lqg_cost`` (``J_LQG``) and ``lqg_m_d`` (the optimal LQG controller's
   disk margin), and ``problem_order`` (int: the plant's number of states), stored with every row whose
   problem loaded; ``problem_order`` is None in rows written before the column existed;
 - every field of `bench.kernel.scoring.Scores` under its own name (``stable``, ``cost``, ``cost_ratio``,

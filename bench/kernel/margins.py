@@ -1,9 +1,11 @@
 """Robustness margins at the plant input: disk margins and classical gain/phase margins.
 
-Conventions (python-control's): the loop broken at the plant input is ``L = -K P`` with
-negative feedback, ``S = (I + L)^-1``. The disk margin for skew ``sigma`` is
-``alpha = 1 / ||S + (sigma - 1)/2 I||_inf`` (``sigma = 0``: symmetric, ``||S - I/2||``), the
-seed's ``m_d = (2 + alpha) / (2 - alpha)`` and the disk phase margin ``2 atan(alpha / 2)``.
+Conventions (python-control's; docs/conventions.md): the loop broken at the plant input is
+``L = -K P`` with negative feedback, ``S = S_i = (I + L)^-1`` the input sensitivity (``S`` below).
+The disk margin for skew ``sigma`` is ``alpha = 1 / ||S + (sigma - 1)/2 I||_inf`` (``sigma = 0``:
+symmetric, ``||S - I/2||``), the disk gain margin ``m_d = (2 + alpha) / (2 - alpha)`` (the seed's
+"disk margin") and the disk phase margin ``2 atan(alpha / 2)``. ``M = S + (sigma - 1)/2 I`` is the
+matrix of the multiloop analysis.
 Every computation on one closed loop shares one Schur form of its state matrix
 (`bench.kernel.lti.SchurSystem`).
 
@@ -87,7 +89,7 @@ class DiskMargin:
 
     @property
     def m_d(self) -> float:
-        """The seed's symmetric disk gain margin ``(2 + alpha)/(2 - alpha)`` (inf for alpha >= 2)."""
+        """The disk gain margin ``(2 + alpha)/(2 - alpha)`` of the symmetric disk (the seed's "disk margin"; inf for alpha >= 2)."""
         return disk_gain_range(self.alpha, self.skew)[1]
 
     @property

@@ -16,7 +16,7 @@ Layout. A table with one column per (series, target) would be far too wide for m
 1. one table of the problems, a row each: plant order (``problem_order``, ``—`` where the rows
    predate that column), ``m_d_LQG``, the largest ``m_d`` of any scored controller (also as a
    multiple of ``m_d_LQG``) and the series that reached it;
-2. one table per relative target, rows problems, columns series: the lowest ``J / J_lqg`` of the
+2. one table per relative target, rows problems, columns series: the lowest ``J / J_LQG`` of the
    series with at least that margin (``—`` where none), the lowest of the row in bold. Where the
    series columns do not fit in `WIDTH` characters of markdown, they are split over several tables
    that repeat the problem column, so each stays readable in the source and rendered;
@@ -25,7 +25,7 @@ Layout. A table with one column per (series, target) would be far too wide for m
 
 Performance profiles (Dolan & Moré, "Benchmarking optimization software with performance
 profiles", Math. Programming 91:201-213, 2002). For target ``t``, problem ``p`` and series ``s``:
-the cost ``r_{p,s}`` is the lowest ``J / J_lqg`` of ``s`` on ``p`` with ``m_d >= m_d_LQG(p) x t``
+the cost ``r_{p,s}`` is the lowest ``J / J_LQG`` of ``s`` on ``p`` with ``m_d >= m_d_LQG(p) x t``
 (``inf`` where ``s`` has none: a failure); the performance ratio is
 ``rho_{p,s} = r_{p,s} / min_s' r_{p,s'}``; the profile is ``P_s(tau)`` = the fraction of problems
 with ``rho_{p,s} <= tau``. As in Dolan & Moré the denominator is every problem of the set (all

@@ -1,6 +1,6 @@
 """Cost-margin comparison: the trade-off figure and the "cost at matched disk margin" table.
 
-For each problem, every scored row is a point (``m_d``, ``J / J_lqg``). Points form the series their
+For each problem, every scored row is a point (``m_d``, ``J / J_LQG``). Points form the series their
 methods declare (stored with each row, `bench.toolkit.method.Series`): a ``"pareto"`` series is one
 trade-off curve (``ltr`` over ``q``, ``hinf-lmi`` over ``weight``, a frontier method over its
 target) drawn as its Pareto line; a ``"points"`` series is a set of trials (a policy search at one
@@ -237,7 +237,7 @@ def tradeoff_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
         targets = matched_targets(prows)
         ref = reference_of(prows)
         if ref is not None:
-            parts += [f"LQG disk margin m_d_LQG = {ref.m_d:.4g}.", ""]
+            parts += [f"LQG disk gain margin m_d_LQG = {ref.m_d:.4g}.", ""]
         else:
             parts += ["No LQG reference is stored with these rows: the table uses absolute margin levels.", ""]
         body = matched_table(prows, targets.levels)

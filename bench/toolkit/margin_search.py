@@ -3,7 +3,7 @@
 The problem, for a policy ``theta`` of a form of `bench.toolkit.policies`:
 
     minimise   J(theta)
-    subject to ||S_i(theta) - I/2||_inf <= 1/alpha_t   (disk margin m_d >= target; `bench.kernel.margins`)
+    subject to ||S_i(theta) - I/2||_inf <= 1/alpha_t   (disk gain margin m_d >= target; `bench.kernel.margins`)
                and a stable closed loop,
 
 ``S_i`` the input sensitivity. The semi-infinite constraint is imposed on a frequency set: a coarse

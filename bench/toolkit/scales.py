@@ -10,7 +10,7 @@ Bv V Bv'`` (the scorer's Lyapunov equation); from it
 * ``sigma_y[i]``: standard deviation of measurement ``y_i = C x + D u + v``;
 * ``sigma_u[j]``: standard deviation of input ``u_j = Ux xi + Uv v``;
 * ``rms_x``: root-mean-square size of the plant state, ``sqrt(E |x|^2) = sqrt(tr X_xx)``;
-* ``cost``: the optimal average cost ``J_lqg = E (x'Qx + u'Ru)``.
+* ``cost``: the optimal average cost ``J_LQG = E (x'Qx + u'Ru)``.
 
 These numbers describe the optimal closed loop, so an agent that uses them learns the *scale* of
 the optimal actions and measurements (never the plant matrices or the gains).
@@ -57,7 +57,7 @@ class LqgScales:
     rms_x : float
         ``sqrt(E |x|^2)`` of the plant state.
     cost : float
-        The optimal average LQG cost ``J_lqg``.
+        The optimal average LQG cost ``J_LQG``.
     """
 
     sigma_y: np.ndarray

@@ -2,7 +2,7 @@
 
 A fixed target (``m_d >= 1.2``) asks nothing of a plant whose LQG controller already has
 ``m_d = 5`` and too much of one near 1, so the frontier methods take their target as a multiple of
-the optimal LQG controller's disk margin ``m_d_LQG`` (`bench.kernel.scoring.lqg_reference`), unless
+the optimal LQG controller's disk gain margin ``m_d_LQG`` (`bench.kernel.scoring.lqg_reference`), unless
 an absolute target is given. For a model-free method the harness resolves a relative target to an
 absolute one before the method runs (`absolute_target`): the method is told the target, never the
 plant's LQG margin as such.

@@ -3,8 +3,8 @@ through entry points.
 
 ``lqr-observer`` (model-based: receives the `Problem`): the LQR state-feedback gain with an
 observer whose poles are the LQR closed-loop poles scaled by ``speed`` (smaller = faster
-observer), in the same delayed (predictor) form as LQG: ``xh+ = (A - B K - L C) xh + L y``,
-``u = -K xh``.
+observer), in the same delayed (predictor) form as LQG: ``xh+ = (A - B F - H C) xh + H y``,
+``u = -F xh`` (``F`` the LQR gain, ``H`` the observer gain).
 
 ``random-search`` (model-free: receives only the `Environment`, never the plant): random search
 over delayed-form controllers ``z+ = AK z + BK y``, ``u = CK z`` of order ``order``. It draws
@@ -46,10 +46,10 @@ class LqrObserver(ModelBasedMethod):
 
     def synthesize(self, problem: Problem, params: Mapping[str, Any], seed: int) -> Synthesis:
         A, B, C = problem.A, problem.B, problem.C
-        K, _, _ = control.dlqr(A, B, problem.Q, problem.R)
-        poles = float(params["speed"]) * np.linalg.eigvals(A - B @ K)
-        L = control.place(A.T, C.T, poles).T  # observer gain by duality
-        ctrl = Controller(AK=A - B @ K - L @ C, BK=L, CK=-K, dt=problem.Ts)
+        F, _, _ = control.dlqr(A, B, problem.Q, problem.R)
+        poles = float(params["speed"]) * np.linalg.eigvals(A - B @ F)
+        H = control.place(A.T, C.T, poles).T  # observer gain by duality
+        ctrl = Controller(AK=A - B @ F - H @ C, BK=H, CK=-F, dt=problem.Ts)
         return Synthesis(controller=ctrl, iterations=1, solver_status="closed-form (DARE and pole placement)",
                          info={"observer_poles": [[p.real, p.imag] for p in poles]})
 
