@@ -86,13 +86,21 @@ class DocTable:
         return self.render(chosen).rstrip() + "\n\n" + provenance(chosen, self.name)
 
 
+#: A table's provenance names at most this many commands.
+_LISTED_COMMANDS = 4
+
+
 def provenance(rows: Sequence[Row], name: str) -> str:
     """``Rows: N, from `command` (k), ...; git revision abc1234 ...`` for the rows of table ``name``."""
     counts: dict[str, int] = {}
     for r in rows:
         counts[str(r.get("command") or "unknown command")] = counts.get(str(r.get("command") or "unknown command"),
                                                                         0) + 1
-    commands = "; ".join(f"`{c}`" + (f" ({n})" if len(counts) > 1 else "") for c, n in sorted(counts.items()))
+    if len(counts) <= _LISTED_COMMANDS:
+        commands = "; ".join(f"`{c}`" + (f" ({n})" if len(counts) > 1 else "") for c, n in sorted(counts.items()))
+    else:  # the full list is one table of its own
+        commands = (f"{len(counts)} commands (`python -m bench report --section store-commands` lists the "
+                    f"commands of the whole file)")
     revs = sorted({short_revision(r.get("git_rev")) for r in rows})
     dates = sorted(str(r["date"])[:10] for r in rows if r.get("date"))
     when = f", computed {dates[0]}" + (f" to {dates[-1]}" if dates[-1] != dates[0] else "") if dates else ""
@@ -216,6 +224,18 @@ def _youla_convergence(rows: Sequence[Row]) -> str:
     headers = (["target"] + [f"youla n_basis = {n}" for n in youla]
                + [f"structured-frontier order {o}" for o in orders])
     return markdown_table(headers, body)
+
+
+def _ltr_table(rows: Sequence[Row]) -> str:
+    """Problems down; ``J/J_LQG / m_d`` per (form, q) across."""
+    keys = sorted({(str(_param(r, "form")), float(_param(r, "q"))) for r in rows})
+    body = []
+    for problem in ("flexible", "doyle"):
+        mine = [r for r in rows if r["problem"] == problem]
+        if mine:
+            body.append([problem] + [_ratio_md([r for r in mine if (_param(r, "form"), float(_param(r, "q"))) == k])
+                                     for k in keys])
+    return markdown_table(["problem"] + [f"{form}, q = {q:g}" for form, q in keys], body)
 
 
 def _matched(problem: str) -> Callable[[list[Row]], str]:
@@ -377,7 +397,7 @@ def _target_rows(row: Row) -> bool:
     if row.get("method") == "rl-robust":
         return _param(row, "m_d") in (1.2, 1.4) and _param(row, "oracle") == "exact"
     if row.get("method") == "structured-frontier":
-        return _param(row, "m_d") in (1.2, 1.4) and _param(row, "order") == 0
+        return _param(row, "m_d") in (1.2, 1.4)
     return row.get("method") == "rl-search"
 
 
@@ -500,6 +520,20 @@ def _rollout_rows(row: Row) -> bool:
     return row.get("method") == "rl-rollout" and b in (0.0, 0.4)
 
 
+def commands_table(rows: Sequence[Row]) -> str:
+    """The commands behind the rows, in the order they were first run, with their row counts."""
+    first: dict[str, str] = {}
+    counts: dict[str, dict[str, int]] = {}
+    for r in rows:
+        command = str(r.get("command") or "unknown command")
+        first[command] = min(first.get(command, str(r.get("date") or "")), str(r.get("date") or ""))
+        status = counts.setdefault(command, {})
+        status[str(r.get("status"))] = status.get(str(r.get("status")), 0) + 1
+    body = [[f"`{c}`", str(sum(counts[c].values())),
+             ", ".join(f"{n} {k}" for k, n in sorted(counts[c].items()))] for c in sorted(first, key=first.get)]
+    return markdown_table(["command", "rows", "statuses"], body)
+
+
 # ------------------------------------------------------------------------------------------- registry
 def _tables() -> dict[str, DocTable]:
     paper_doyle = dict(n_init=30000, n_steps=100)
@@ -517,9 +551,6 @@ def _tables() -> dict[str, DocTable]:
         DocTable("paper-seed-doyle-trials", "Doyle, Algorithm 1 as printed beside the default search",
                  lambda r: _is("rl-search", ("doyle",), perturbation="episode", **paper_doyle)(r),
                  trials_table),
-        DocTable("paper-seed-flexible-trials", "the flexible system, Algorithm 1 as printed beside the default",
-                 lambda r: _is("rl-search", ("flexible",), perturbation="episode", **paper_flexible)(r),
-                 trials_table),
         DocTable("rl-search-annealed", "rl-search from annealed chains on the problems without a search box",
                  lambda r: (_is("rl-search", ("two-mass-spring", "boeing747-lateral", "distillation",
                                                "spinning-satellite"), n_init=8, n_steps=500,
@@ -530,6 +561,9 @@ def _tables() -> dict[str, DocTable]:
                  _compleib_search),
         DocTable("rollout-budgets", "exact gradients against rollouts on Doyle, seeds 0-4", _rollout_rows,
                  rollout_table),
+        DocTable("ltr-limits", "ltr near the recovery limit and at q = 1000, delayed and current form",
+                 _swept("ltr", ("flexible", "doyle"), "q", (1000.0, 100000.0)),
+                 lambda rows: _ltr_table(rows)),
         DocTable("hinf-lmi-weights", "hinf-lmi J/J_LQG / m_d against the weight, delayed form",
                  _swept("hinf-lmi", _BASELINE_PROBLEMS[:4], "weight", _HINF_WEIGHTS, form="delayed"),
                  lambda rows: grid_table(rows, "weight", _BASELINE_PROBLEMS)),
@@ -537,15 +571,16 @@ def _tables() -> dict[str, DocTable]:
                  _swept("h2hinf-lmi", _BASELINE_PROBLEMS, "m_d", _H2HINF_TARGETS, form="delayed"),
                  lambda rows: grid_table(rows, "m_d", _BASELINE_PROBLEMS)),
         DocTable("structured-frontier-targets", "structured-frontier J/J_LQG / m_d against the target m_d",
-                 _swept("structured-frontier", ("doyle", "flexible"), "m_d", _FRONTIER_TARGETS, order=0),
+                 _swept("structured-frontier", ("doyle", "flexible"), "m_d", _FRONTIER_TARGETS),
                  lambda rows: grid_table(rows, "m_d", ("doyle", "flexible"))),
         DocTable("youla-convergence-doyle", "Doyle, J/J_LQG at m_d >= 1.2 and 1.4 against the discretisation",
                  lambda r: (_swept("youla-frontier", ("doyle",), "m_d", (1.2, 1.4))(r)
-                            or _swept("structured-frontier", ("doyle",), "m_d", (1.2, 1.4))(r)
-                            and _param(r, "order") in (2, 3)),
+                            or _swept("structured-frontier", ("doyle",), "m_d", (1.2, 1.4))(r)),
                  _youla_convergence),
     ]
     tables += [
+        DocTable("store-commands", "the commands behind the documentation's results file", lambda r: True,
+                 commands_table),
         DocTable("knob-search", "gradient search, random search at equal evaluations, and the support mode",
                  lambda r: knob_search(r) is not None, knob_table),
         DocTable("rl-robust-targets", "rl-robust at absolute targets beside structured-frontier and rl-search",
