@@ -109,8 +109,7 @@ class RlSearch(ModelFreeMethod):
         "n_init": Param(10000, "initial policies drawn uniformly in the box (N_ri)", low=1),
         "n_steps": Param(100, "gradient steps per chain (N_ga; 0: pure random search)", low=0),
         "step": Param(1e-6, "step size (backtracking: initial per-chain step)", low=0.0, low_open=True),
-        "step_rule": Param("backtracking", "seed (Algorithm 1 as printed), fixed step, or backtracking "
-                                           "(accept if lower)",
+        "step_rule": Param("backtracking", "step rule (seed: Algorithm 1 as printed)",
                            choices=_RULES),
         "n_pert": Param(10, "perturbed plants per evaluation (quadrature, support: points per channel)", low=1),
         "perturbation": Param("episode", "model of Delta (rl-search.md)",

@@ -174,7 +174,7 @@ def test_bench_list_shows_meanings_ranges_and_defaults(capsys, tmp_path):
     out = capsys.readouterr().out
     assert "      b=0.0  float or a;b;.. in [0, 1)  input perturbation" in out
     assert "n_init=10000  int >= 1  initial policies drawn uniformly in the box" in out
-    assert "step_rule='backtracking'  fixed|backtracking" in out
+    assert "step_rule='backtracking'  seed|fixed|backtracking" in out
     params = [ln for ln in out.splitlines() if ln.startswith("      ") and "=" in ln.split()[0]]
     assert len(params) > 30 and all(len(ln) <= 100 for ln in params), max(params, key=len)
 
