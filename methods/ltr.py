@@ -74,7 +74,7 @@ class Ltr(ModelBasedMethod):
     parameters: ClassVar[Mapping[str, Param]] = {
         "q": Param(10.0, "fictitious input noise relative to the process noise (0: LQG)",
                    low=0.0),
-        "form": Param("delayed", "predictor u = -F xhat(t|t-1), or current estimator u = -F xhat(t|t)",
+        "form": Param("delayed", "predictor u = -F xh(t|t-1), or current: u = -F xh(t|t)",
                       choices=FORMS),
     }
     grid: ClassVar[Mapping[str, Any]] = {"q": (0.0, 1.0, 10.0, 100.0, 1000.0)}
