@@ -156,6 +156,34 @@ def test_a_timeout_stops_the_isolated_process(monkeypatch, tmp_path):
     assert all(agent.process.pid != pid for agent in isolation._IDLE)
 
 
+class _GoneHarness:
+    """A channel whose other end has closed: a cell's worker killed at its timeout."""
+
+    def send(self, *message: Any) -> None:
+        raise BrokenPipeError(32, "Broken pipe")
+
+    def receive(self) -> Any:
+        raise EOFError("the other end of the channel has gone")
+
+
+class _AsksTheEnvironment(ModelFreeMethod):
+    name: ClassVar[str] = "t-asks"
+
+    def synthesize(self, env, params, seed):
+        env.cost(make("companion", 2).controller(THETA_LQG, env.spec.dt))
+        raise AssertionError("not reached: the oracle call fails")
+
+
+def test_the_agent_ends_quietly_when_the_harness_has_gone(capfd):
+    from bench.harness import agent
+    from bench.toolkit.environment import EnvSpec
+
+    spec = EnvSpec("env-0", 1, 1, 1.0, 2)
+    assert agent._run(_GoneHarness(), _AsksTheEnvironment(), spec, ("cost",), {}, 0) is False
+    assert agent._send(_GoneHarness(), "done") is False
+    assert "Traceback" not in capfd.readouterr().err
+
+
 # --------------------------------------------------------------------------- settings carried by problems
 def _my_plant(**settings: Any) -> problems.Problem:
     """Doyle's data under another name with a box of its own (the seed's, halved in the gains)."""

@@ -56,7 +56,18 @@ def _watch_parent(parent: int) -> None:
             os._exit(3)
 
 
-def _run(channel: Any, method: Any, spec: Any, offers: tuple[str, ...], params: Any, seed: int) -> None:
+def _send(channel: Any, *message: Any) -> bool:
+    """Send ``message``; False when the harness has closed the pipe (a cell past its timeout)."""
+    try:
+        channel.send(*message)
+    except (BrokenPipeError, EOFError):
+        return False
+    return True
+
+
+def _run(channel: Any, method: Any, spec: Any, offers: tuple[str, ...], params: Any, seed: int) -> bool:
+    """Run one cell and send its outcome; False when the harness has gone, so that the process ends
+    quietly (the harness has already written the cell's row)."""
     memo = Memo()
     env = Environment(spec, {name: _RemoteOracle(channel, name, memo) for name in offers})
     with capture_warnings() as log:  # sent with the result: the harness stores them with the row
@@ -64,12 +75,11 @@ def _run(channel: Any, method: Any, spec: Any, offers: tuple[str, ...], params: 
             synthesis = method.synthesize(env, params, seed)
         except Exception as exc:  # noqa: BLE001 - the harness writes the failed row
             tb = "".join(traceback.format_tb(exc.__traceback__)[-4:]).rstrip()
-            channel.send("raised", ErrorReport.of(exc, tb), env.usage().to_dict(), log.to_list())
-            return
+            return _send(channel, "raised", ErrorReport.of(exc, tb), env.usage().to_dict(), log.to_list())
     if isinstance(synthesis, Synthesis):  # facts as JSON values, so that any plugin's info can cross
         synthesis = Synthesis(synthesis.controller, synthesis.iterations, synthesis.evaluations,
                               synthesis.converged, str(synthesis.solver_status or ""), to_jsonable(synthesis.info))
-    channel.send("done", synthesis, env.usage().to_dict(), log.to_list())
+    return _send(channel, "done", synthesis, env.usage().to_dict(), log.to_list())
 
 
 def main() -> None:
@@ -96,9 +106,12 @@ def main() -> None:
         try:
             method = pickle.loads(method_blob)
         except Exception as exc:  # noqa: BLE001
-            channel.send("raised", ErrorReport.of(exc, "while loading the method in its isolated process"), {})
+            if not _send(channel, "raised", ErrorReport.of(exc, "while loading the method in its isolated process"),
+                         {}):
+                return
             continue
-        _run(channel, method, spec, offers, params, seed)
+        if not _run(channel, method, spec, offers, params, seed):
+            return
 
 
 if __name__ == "__main__":
