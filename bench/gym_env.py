@@ -258,12 +258,14 @@ def env_id(problem_name: str) -> str:
 def register_all() -> list[str]:
     """Register every strictly proper problem (idempotent); returns the ids registered.
 
-    Problems with ``D != 0`` are skipped (see `LqgEnv`); `LqgEnv` says why if built directly.
+    Problems with ``D != 0`` are skipped (see `LqgEnv`); `LqgEnv` says why if built directly. Nothing
+    is posed here: whether a plant is strictly proper is read from `problems.summary` (the COMPleib
+    plants are posed on the first ``gymnasium.make`` of their id).
     """
 
     ids = []
     for name in _problems.names():
-        if np.any(_problems.get(name).D):
+        if not _problems.summary(name).strictly_proper:
             continue
         eid = env_id(name)
         if eid not in gym.registry:

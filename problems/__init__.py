@@ -3,7 +3,8 @@
 Public API
 ----------
 ``get(name)`` returns a validated `Problem`; ``names()`` lists them, plugins included
-(entry-point group ``lqgbench.problems``). Built-ins live in ``problems/catalog/``, one
+(entry-point group ``lqgbench.problems``); ``summary(name)`` tells a problem's sizes, title and
+whether it is strictly proper without posing it. Built-ins live in ``problems/catalog/``, one
 module each, defining ``ENTRY``.
 """
 
@@ -11,8 +12,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from bench.kernel.registry import Broken, Registry
-from problems.problem import ContinuousOrigin, Problem, zoh
+from problems.problem import ContinuousOrigin, Problem, ProblemSummary, zoh
 
 
 def _validate(obj: Any) -> tuple[str, Problem]:
@@ -51,9 +54,9 @@ def settings(name: str) -> dict[str, dict[str, Any]]:
     return {} if problem is None else {scope: dict(values) for scope, values in problem.settings.items()}
 
 
-def describe(name: str) -> tuple[int, int, int, str]:
-    """``(n_states, n_inputs, n_outputs, title)`` of problem ``name``, without posing a lazily declared
-    problem whose module can describe it (the COMPleib plants: their sizes are read from the data file).
+def summary(name: str) -> ProblemSummary:
+    """The `ProblemSummary` of problem ``name`` (sizes, title, whether ``D = 0``), without posing a lazily
+    declared problem whose module can describe it (the COMPleib plants: read from the data file).
 
     Raises
     ------
@@ -64,7 +67,21 @@ def describe(name: str) -> tuple[int, int, int, str]:
     if quick is not None:
         return quick
     problem = get(name)
-    return problem.n_states, problem.n_inputs, problem.n_outputs, problem.title
+    return ProblemSummary(problem.n_states, problem.n_inputs, problem.n_outputs, problem.title,
+                          not np.any(problem.D))
+
+
+def describe(name: str) -> tuple[int, int, int, str]:
+    """``(n_states, n_inputs, n_outputs, title)`` of problem ``name``, without posing it where `summary` can
+    describe it.
+
+    Raises
+    ------
+    bench.kernel.errors.UnknownNameError
+        If no problem has that name.
+    """
+    s = summary(name)
+    return s.n_states, s.n_inputs, s.n_outputs, s.title
 
 
 def names() -> list[str]:
@@ -82,4 +99,5 @@ def registry() -> Registry[Problem]:
     return _REGISTRY
 
 
-__all__ = ["ContinuousOrigin", "Problem", "broken", "describe", "get", "names", "registry", "settings", "zoh"]
+__all__ = ["ContinuousOrigin", "Problem", "ProblemSummary", "broken", "describe", "get", "names", "registry", "settings",
+           "summary", "zoh"]

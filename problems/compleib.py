@@ -61,7 +61,7 @@ import scipy.sparse
 
 from bench.kernel.errors import InvalidProblemError, UnknownNameError
 from bench.kernel.riccati import stabilising_dare
-from problems.problem import ContinuousOrigin, Problem, zoh
+from problems.problem import ContinuousOrigin, Problem, ProblemSummary, zoh
 
 #: The plants shipped, in COMPleib's order.
 NAMES: tuple[str, ...] = (
@@ -329,11 +329,12 @@ def problem_factories() -> dict[str, Any]:
 
 
 def problem_summaries() -> dict[str, Any]:
-    """``{name: zero-argument callable}`` giving ``(n_states, n_inputs, n_outputs, title)`` of each posed plant
-    from its data file, without posing it (``bench list``)."""
-    def summary(name: str) -> tuple[int, int, int, str]:
+    """``{name: zero-argument callable}`` giving the `ProblemSummary` of each posed plant from its data file,
+    without posing it (``bench list``, the Gymnasium ids). Every plant is strictly proper: ``y = C x + D21 w``
+    has no ``u`` term."""
+    def summary(name: str) -> ProblemSummary:
         plant = load(name)
-        return plant.n_states, plant.B2.shape[1], plant.C.shape[0], _title(plant)
+        return ProblemSummary(plant.n_states, plant.B2.shape[1], plant.C.shape[0], _title(plant), True)
     return {name: (lambda name=name: summary(name)) for name in NAMES if name not in NOT_POSED}
 
 

@@ -60,6 +60,27 @@ class ContinuousOrigin:
     sampling: str = ""
 
 
+@dataclass(frozen=True)
+class ProblemSummary:
+    """What a problem is, told without posing it: the registry's ``SUMMARIES`` entries return one.
+
+    Attributes
+    ----------
+    n_states, n_inputs, n_outputs : int
+        Sizes of the posed problem.
+    title : str
+        Its one-line title.
+    strictly_proper : bool
+        Whether the posed plant has ``D = 0`` (what a Gymnasium step needs).
+    """
+
+    n_states: int
+    n_inputs: int
+    n_outputs: int
+    title: str
+    strictly_proper: bool
+
+
 @dataclass(frozen=True, eq=False)
 class Problem:
     """A validated discrete-time LQG problem.

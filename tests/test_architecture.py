@@ -134,6 +134,13 @@ def test_import_bench_loads_no_toolkit_and_no_cvxpy():
                            "cvxpy", "clarabel", "casadi")) == []
 
 
+def test_the_gymnasium_module_loads_no_optimiser():
+    # `import bench.gym_env` stays light: the kernel imports scipy.optimize in the functions that run an
+    # optimiser, and registration poses no problem (tests/test_gym_env.py checks that part).
+    loaded = _loaded_after("import bench.gym_env")
+    assert _above(loaded, ("scipy.optimize", "cvxpy", "casadi", "methods", "bench.harness")) == []
+
+
 def test_lazy_names_resolve_only_on_access():
     # bench.LAZY is the one place where layer 0 names a higher module: each entry is a toolkit module
     # (never the harness, report or CLI) that defines the name, loaded when the name is first used.

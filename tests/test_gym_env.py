@@ -4,6 +4,8 @@ input perturbation."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import warnings
 from dataclasses import replace
 
@@ -43,9 +45,11 @@ def _run_linear(env, K, seed, gains=None):
 
 def test_every_strictly_proper_problem_is_registered():
     for name in problems.names():
-        if not np.any(problems.get(name).D):
+        if problems.summary(name).strictly_proper:
             assert env_id(name) in ENV_IDS
             assert env_id(name) in gym.registry
+        else:
+            assert env_id(name) not in ENV_IDS
     assert env_id("doyle") == "lqgbench/doyle-v1"
     env = gym.make("lqgbench/flexible-v1")
     assert env.spec.max_episode_steps == 1000
@@ -61,7 +65,31 @@ def test_module_colon_id_imports_on_demand():
     assert trunc and not term
 
 
-@pytest.mark.parametrize("eid", ENV_IDS)
+def test_registration_reads_strict_properness_without_posing():
+    # an eagerly built problem's summary is its own D; a COMPleib plant's is read from its data file and
+    # agrees with the posed plant (y = C x + D21 w has no u term)
+    for name in ("doyle", "flexible", "distillation"):
+        assert problems.summary(name).strictly_proper == (not np.any(problems.get(name).D))
+    assert problems.summary("NN2").strictly_proper and not np.any(problems.get("NN2").D)
+    code = ("import bench.gym_env, problems, sys\n"
+            "built = [n for n in problems.names() if problems.registry().built(n) is not None]\n"
+            "assert 'AC1' not in built and 'CM5' not in built, built\n"
+            "assert 'lqgbench/CM5-v1' in bench.gym_env.ENV_IDS\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+
+
+# Posing the four largest COMPleib plants (orders 240 to 480) takes most of a minute; the checker runs the
+# same LqgEnv code on every other registered plant in the default run.
+_LARGE_ORDER = 200
+
+
+def _checked(eid: str):
+    name = eid.split("/", 1)[1].rsplit("-v", 1)[0]
+    return pytest.param(eid, marks=pytest.mark.slow) if problems.summary(name).n_states > _LARGE_ORDER else eid
+
+
+@pytest.mark.parametrize("eid", [_checked(eid) for eid in ENV_IDS])
 def test_every_registered_env_passes_the_checker_with_warnings_as_errors(eid):
     from gymnasium.utils.env_checker import check_env
 

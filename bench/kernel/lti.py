@@ -18,7 +18,6 @@ from functools import cached_property
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 from scipy.linalg import lapack
 
 # Frequency points per multi-shift triangular solve (working memory n * _CHUNK * inputs complex numbers).
@@ -611,15 +610,16 @@ def _refine_peaks(sys: SchurSystem, w: np.ndarray, g: np.ndarray, lb: float, w_p
 def _maximise(sys: SchurSystem, lo: float, hi: float, lb: float, w_peak: float) -> tuple[float, float]:
     """Bounded Brent maximisation of the gain on ``[lo, hi]`` (in log frequency where ``lo > 0``);
     returns the better of the result and ``(lb, w_peak)``."""
+    from scipy import optimize  # imported on first use: keeps ``import bench`` light
     if not hi > lo:
         return lb, w_peak
     if lo > 0:
-        res = scipy.optimize.minimize_scalar(lambda t: -sys.gain(np.exp(t))[0], bounds=(np.log(lo), np.log(hi)),
-                                             method="bounded", options={"xatol": 1e-10})
+        res = optimize.minimize_scalar(lambda t: -sys.gain(np.exp(t))[0], bounds=(np.log(lo), np.log(hi)),
+                                       method="bounded", options={"xatol": 1e-10})
         w_best = float(np.exp(res.x))
     else:
-        res = scipy.optimize.minimize_scalar(lambda t: -sys.gain(t)[0], bounds=(lo, hi), method="bounded",
-                                             options={"xatol": 1e-10 * hi})
+        res = optimize.minimize_scalar(lambda t: -sys.gain(t)[0], bounds=(lo, hi), method="bounded",
+                                       options={"xatol": 1e-10 * hi})
         w_best = float(res.x)
     g_best = -float(res.fun)
     return (g_best, w_best) if g_best > lb else (lb, w_peak)

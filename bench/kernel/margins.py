@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 
 from bench.kernel.lti import (
     HINF_TOL,
@@ -348,6 +347,7 @@ class _MuSearch:
     def _maximise(self, lo: float, hi: float, w0: float, L0: np.ndarray) -> tuple[float, float, np.ndarray]:
         """Bounded Brent maximisation of the per-frequency bound on ``[lo, hi]`` (log frequency where
         ``lo > 0``), from ``w0``; returns the best ``(w, ub, L)`` seen, ``w0``'s included."""
+        from scipy import optimize  # imported on first use: keeps ``import bench`` light
         best = (w0, *self.point(w0, L0))
         if not (np.isfinite(hi) and hi > lo):
             return best
@@ -359,10 +359,10 @@ class _MuSearch:
             return -seen[-1][1]
 
         if lo > 0:
-            scipy.optimize.minimize_scalar(neg, bounds=(np.log(lo), np.log(hi)), method="bounded",
-                                           options={"xatol": 1e-7})
+            optimize.minimize_scalar(neg, bounds=(np.log(lo), np.log(hi)), method="bounded",
+                                     options={"xatol": 1e-7})
         else:
-            scipy.optimize.minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-7 * hi})
+            optimize.minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-7 * hi})
         return max(seen, key=lambda p: p[1])
 
     def critical(self, a: float, b: float, w_test: float) -> tuple[float, np.ndarray]:

@@ -18,7 +18,6 @@ Every function here returns the bound it actually computed (``sigma_max`` at the
 from __future__ import annotations
 
 import numpy as np
-import scipy.optimize
 
 # The log-scalings are kept in [-_LOG_LIMIT, _LOG_LIMIT]: where an off-diagonal entry is zero the
 # infimum is only approached as D -> 0 or inf, and a finite scaling is needed to certify a band.
@@ -138,6 +137,7 @@ def _descend(M: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _bfgs(M: np.ndarray, L0: np.ndarray) -> tuple[np.ndarray, float]:
     """BFGS on ``log sigma_max(e^L M e^-L)`` over ``L[1:]`` (``L[0] = 0``) from ``L0``."""
+    from scipy import optimize  # imported on first use: keeps ``import bench`` light
     M1 = M[None]
 
     def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
@@ -146,7 +146,7 @@ def _bfgs(M: np.ndarray, L0: np.ndarray) -> tuple[np.ndarray, float]:
         return float(np.log(f[0])), g[0, 1:]
 
     x0 = (L0 - L0[0])[1:]
-    res = scipy.optimize.minimize(fun, x0, jac=True, method="BFGS", options={"gtol": 1e-10, "maxiter": 200})
+    res = optimize.minimize(fun, x0, jac=True, method="BFGS", options={"gtol": 1e-10, "maxiter": 200})
     candidates = [x0, np.clip(res.x, -_LOG_LIMIT, _LOG_LIMIT)]
     values = [scaled_gain(M1, np.concatenate([[0.0], x])[None])[0] for x in candidates]
     k = int(np.argmin(values))
@@ -228,6 +228,7 @@ def _phase(x: np.ndarray) -> np.ndarray:
 def _polish(M: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, float]:
     """Local maximisation of ``rho(diag(1, e^{j theta}) M)`` from ``theta`` (Brent in one angle, else
     Nelder-Mead); returns the better of the start and the result."""
+    from scipy import optimize  # imported on first use: keeps ``import bench`` light
     def rho(t: np.ndarray) -> float:
         q = np.exp(1j * np.concatenate([[0.0], np.atleast_1d(t)]))
         return float(spectral_radius((q[:, None] * M)[None])[0])
@@ -235,12 +236,12 @@ def _polish(M: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, float]:
     start = rho(theta)
     if theta.size == 1:
         t0 = float(theta[0])
-        res = scipy.optimize.minimize_scalar(lambda t: -rho(np.array([t])), bounds=(t0 - 0.5, t0 + 0.5),
-                                             method="bounded", options={"xatol": 1e-12})
+        res = optimize.minimize_scalar(lambda t: -rho(np.array([t])), bounds=(t0 - 0.5, t0 + 0.5),
+                                       method="bounded", options={"xatol": 1e-12})
         x = np.array([res.x])
     else:
-        res = scipy.optimize.minimize(lambda t: -rho(t), theta, method="Nelder-Mead",
-                                      options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 200 * theta.size})
+        res = optimize.minimize(lambda t: -rho(t), theta, method="Nelder-Mead",
+                                options={"xatol": 1e-10, "fatol": 1e-14, "maxiter": 200 * theta.size})
         x = res.x
     value = rho(x)
     return (x, value) if value > start else (theta, start)

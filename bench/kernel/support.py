@@ -34,8 +34,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.integrate
-import scipy.optimize
 
 from bench.kernel.controller import Controller
 from bench.kernel.errors import InvalidDataError
@@ -146,6 +144,7 @@ class _Cost:
 
 def _one_input(problem: "Problem", controller: Controller, b: float,  # noqa: F821
                nominal: Scores) -> SupportScores:
+    from scipy import integrate, optimize  # imported on first use: keeps ``import bench`` light
     levels = (b,)
     if not nominal.stable:
         return SupportScores(levels, False, "nominal loop unstable", math.inf, math.inf, (1.0,), 0.0, 0)
@@ -157,8 +156,8 @@ def _one_input(problem: "Problem", controller: Controller, b: float,  # noqa: F8
         return SupportScores(levels, False, f"gain margins [{low:.6g}, {high:.6g}] do not contain the support",
                              math.inf, math.inf, (float(edge),), 0.0, 0)
     J = _Cost(problem, controller)
-    integral, error = scipy.integrate.quad(lambda g: J(np.array([g])), 1.0 - b, 1.0 + b, epsabs=0.0,
-                                           epsrel=RTOL, limit=200)
+    integral, error = integrate.quad(lambda g: J(np.array([g])), 1.0 - b, 1.0 + b, epsabs=0.0,
+                                     epsrel=RTOL, limit=200)
     expected = integral / (2.0 * b)
     grid = 1.0 + b * np.cos(np.linspace(0.0, np.pi, _WORST_GRID))  # Chebyshev points, ends included
     values = np.array([J(np.array([g])) for g in grid])
@@ -166,8 +165,8 @@ def _one_input(problem: "Problem", controller: Controller, b: float,  # noqa: F8
     worst, where = float(values[k]), float(grid[k])
     lo, hi = grid[min(k + 1, grid.size - 1)], grid[max(k - 1, 0)]  # the grid descends
     if hi > lo:
-        res = scipy.optimize.minimize_scalar(lambda g: -J(np.array([g])), bounds=(lo, hi), method="bounded",
-                                             options={"xatol": 1e-9})
+        res = optimize.minimize_scalar(lambda g: -J(np.array([g])), bounds=(lo, hi), method="bounded",
+                                       options={"xatol": 1e-9})
         if -res.fun > worst:
             worst, where = float(-res.fun), float(res.x)
     return SupportScores(levels, True, "exact gain margins", float(expected), worst, (where,),
@@ -181,6 +180,7 @@ def _spectral_radius(problem: "Problem", controller: Controller, gains: np.ndarr
 
 def _several_inputs(problem: "Problem", controller: Controller, b: np.ndarray,  # noqa: F821
                     nominal: Scores | None) -> SupportScores:
+    from scipy import optimize  # imported on first use: keeps ``import bench`` light
     levels = tuple(float(x) for x in b)
     m = b.size
     stable = nominal.stable if nominal is not None else _spectral_radius(problem, controller, np.ones(m)) < 1.0
@@ -214,8 +214,8 @@ def _several_inputs(problem: "Problem", controller: Controller, b: np.ndarray,  
     k = int(np.argmax(cvals))
     worst, where = float(cvals[k]), candidates[k]
     bounds = list(zip(1.0 - b, 1.0 + b))
-    res = scipy.optimize.minimize(lambda g: -J(g), where, method="L-BFGS-B", bounds=bounds,
-                                  options={"maxiter": 50})
+    res = optimize.minimize(lambda g: -J(g), where, method="L-BFGS-B", bounds=bounds,
+                            options={"maxiter": 50})
     if np.isfinite(res.fun) and -res.fun > worst:
         worst, where = float(-res.fun), res.x
     return SupportScores(levels, stable, certificate, expected, worst, tuple(float(x) for x in where), tolerance,
