@@ -17,7 +17,8 @@ from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.margins import alpha_of
 from bench.toolkit.environment import make_environment
 from bench.toolkit.frequencies import frequency_grid
-from bench.toolkit.margin_search import _raise_margin, solve_start
+from bench.toolkit import margin_search
+from bench.toolkit.margin_search import solve_start
 from bench.toolkit.policies import make
 from bench.toolkit.stabilise import anneal, start_points
 from methods.structured_frontier import _Loop
@@ -115,22 +116,31 @@ def test_infeasible_target_is_a_method_error():
         METHOD.synthesize(p, resolve(METHOD, "doyle", {"m_d": 3.5, "n_starts": 2}), 0)
 
 
-def test_a_start_whose_phase_one_stalls_below_target_still_reaches_it_in_the_rounds():
-    # two-mass-spring, companion-4, target m_d_LQG x 1.1 = 1.1795, from the second of the four annealed
-    # starts of seed 0: phase 1 (grid margin maximised in epigraph form) ends at its iteration limit with
-    # m_d 1.08, below target; the SLSQP rounds from there reach the target.
+def test_a_start_whose_phase_one_stalls_below_target_still_reaches_it_in_the_rounds(monkeypatch):
+    # Phase 1 (grid margin maximised in epigraph form) can end below target: at its iteration limit,
+    # or in a stalled line search on a badly scaled form such as two-mass-spring's companion-4. Where
+    # it ends depends on rounding, so here it stalls outright (returns its start unchanged) and the
+    # SLSQP rounds must reach the target from the annealed start itself: two-mass-spring,
+    # companion-4, target m_d_LQG x 1.1 = 1.1795, the third of the four annealed starts of seed 0.
     p = problems.get("two-mass-spring")
     par = make("companion", 4)
     loop = _Loop(p, par)
-    starts = anneal(make_environment(p), par, start_points(np.random.default_rng(0), 4, par.n_theta, 1e-3))
-    start = starts.theta[1]
-    target = 1.1 * bench.score(p, lqg_solution(p).controller).m_d
-    same, ones, grid = (lambda u: u), np.ones(par.n_theta), frequency_grid(128)
     with blas_threads.limited(1):  # as synthesize runs them
-        after_phase1, _ = _raise_margin(loop, start, same, ones, grid, alpha_of(target) * 1.05, 200)
-        assert loop.exact_alpha(after_phase1)[0] < alpha_of(target)
+        points = start_points(np.random.default_rng(0), 4, par.n_theta, 1e-3)
+        start = anneal(make_environment(p), par, points).theta[2]
+    target = 1.1 * bench.score(p, lqg_solution(p).controller).m_d
+    assert loop.exact_alpha(start)[0] < alpha_of(target)
+    stalled: list[np.ndarray] = []
+
+    def stall(loop, u0, *args):
+        stalled.append(u0.copy())
+        return u0.copy(), 0
+
+    monkeypatch.setattr(margin_search, "_raise_margin", stall)
+    ones, grid = np.ones(par.n_theta), frequency_grid(128)
+    with blas_threads.limited(1):  # as synthesize runs them
         res = solve_start(loop, start, np.zeros(par.n_theta), ones, alpha_of(target), grid, 200)
-    assert res["phase1"] and res["feasible"] and res["rounds"] >= 1
+    assert len(stalled) == 1 and res["phase1"] and res["feasible"] and res["rounds"] >= 1
     s = bench.score(p, par.controller(res["theta"], p.Ts))
     assert s.stable and s.m_d >= target * (1 - 1e-9) and s.cost_ratio < 1.3
 

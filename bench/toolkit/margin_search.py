@@ -80,6 +80,10 @@ _RHO_MAX = 1.0 - 1e-6
 _ROUNDS = 30
 # Objective returned at an unstable trial point (log J/j_ref is O(1) to O(30) where stable).
 _UNSTABLE_F = 1e3
+# Most SLSQP restarts from its own result within one round (`_slsqp_restarted`).
+_RESTARTS = 5
+# A restart is kept only if it lowers the objective (log J) by more than this.
+_RESTART_GAIN = 1e-12
 
 
 def _sensitivity_constraints(loop: MarginLoop, to_theta: Any, width: np.ndarray, freqs: np.ndarray,
@@ -160,6 +164,36 @@ def _raise_margin(loop: MarginLoop, u0: np.ndarray, to_theta: Any, width: np.nda
     return best[1], int(res.nit)
 
 
+def _slsqp_restarted(objective: Callable[[np.ndarray], tuple[float, np.ndarray]], u0: np.ndarray,
+                     con: dict[str, Any], maxiter: int) -> tuple[Any, int]:
+    """SLSQP from ``u0``, restarted from its own result while that lowers the objective.
+
+    SLSQP's quasi-Newton model of the Lagrangian can stall short of the local optimum: it stops at
+    its iteration limit, or reports convergence with the cost 4e-4 to 8e-4 above the optimum (Doyle's
+    example at target 1.0005, whose optimum is the LQG cost), and where it stops depends on rounding,
+    so on the BLAS thread count. A restart begins from a fresh model at the same point; it is kept
+    only if it lowers ``log J`` by more than `_RESTART_GAIN` without violating the constraints more
+    than the result it replaces. On Doyle's example two restarts bring every seed to within 3e-11 of
+    the LQG cost. Returns the kept result and the iterations of every solve.
+    """
+    def solve(u: np.ndarray) -> Any:
+        return scipy.optimize.minimize(objective, u, jac=True, method="SLSQP", constraints=[con],
+                                       options={"maxiter": maxiter, "ftol": 1e-10})
+
+    def violation(u: np.ndarray) -> float:
+        return float(max(0.0, -np.min(con["fun"](u))))
+
+    res = solve(u0)
+    iterations = int(res.nit)
+    for _ in range(_RESTARTS):
+        again = solve(res.x)
+        iterations += int(again.nit)
+        if not (again.fun < res.fun - _RESTART_GAIN and violation(again.x) <= violation(res.x)):
+            break
+        res = again
+    return res, iterations
+
+
 def solve_start(loop: MarginLoop, theta0: np.ndarray, centre: np.ndarray, width: np.ndarray, alpha_t: float,
                  grid: np.ndarray, maxiter: int) -> dict[str, Any]:
     """Phase 1 (if needed), then SLSQP with frequency-set refinement; the local result and its exact margin."""
@@ -205,9 +239,8 @@ def solve_start(loop: MarginLoop, theta0: np.ndarray, centre: np.ndarray, width:
         record(u)
     for rounds in range(1, _ROUNDS + 1):
         con = _sensitivity_constraints(loop, to_theta, width, freqs, alpha_t * (1.0 + tighten))
-        res = scipy.optimize.minimize(objective, u, jac=True, method="SLSQP", constraints=[con],
-                                      options={"maxiter": maxiter, "ftol": 1e-10})
-        iterations += int(res.nit)
+        res, nit = _slsqp_restarted(objective, u, con, maxiter)
+        iterations += nit
         status, success = str(res.message), bool(res.success)
         u = res.x
         alpha, w_peak = record(u)
