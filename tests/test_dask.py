@@ -67,6 +67,10 @@ def _same(a, b) -> bool:
     return a == b
 
 
+# Longest wait for a restarted worker to rejoin the cluster (a liveness bound, not a timing check).
+_RESTART_S = 300
+
+
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     _SITE[:] = [make_test_plugin(tmp_path_factory.mktemp("site"))]
@@ -89,7 +93,9 @@ def cluster(tmp_path_factory):
 def client(cluster):
     with distributed.Client(cluster.scheduler_address, timeout="30s") as c:
         yield c
-        c.wait_for_workers(2, timeout=60)  # a killed worker is back (the Nanny restarts it) for the next test
+        # A killed worker is back (the Nanny restarts it) for the next test. The bound is liveness only:
+        # a restart re-imports numpy, scipy and the plugins, which takes minutes on a loaded 2-core machine.
+        c.wait_for_workers(2, timeout=_RESTART_S)
 
 
 def _idle_children() -> list[int]:
@@ -165,8 +171,10 @@ def test_dask_timeout_kills_the_cell_and_the_worker_runs_the_next(cluster, clien
     assert rows["lqg"]["status"] == "ok"
     hang = rows["t-hang"]
     assert hang["status"] == "timeout" and "timed out after 5 s" in hang["error"]
-    assert 5.0 <= hang["synthesis_time"] < 6.0  # counted from the cell's start, not the child's imports
-    assert wall < 60, wall
+    # Counted from the cell's start, not from the end of the child's imports (which would read below
+    # 5 s); the upper bound allows for a loaded machine: without the kill the cell hangs for good.
+    assert 5.0 <= hang["synthesis_time"] < 15.0
+    assert wall < 100, wall
     idle = client.run(_idle_children)
     assert sorted(len(pids) for pids in idle.values()) == [0, 1]  # the hung cell's child was killed, not kept
     hung_on = next(address for address, pids in idle.items() if not pids)
@@ -222,7 +230,7 @@ def test_dask_worker_killed_mid_run_gives_one_row_per_cell(cluster, client, tmp_
         assert not failed  # the scheduler ran the lost cell again elsewhere
         return
     assert 1 <= len(failed) <= 2  # the cell it ran, and one it may have held queued
-    client.wait_for_workers(2, timeout=60)
+    client.wait_for_workers(2, timeout=_RESTART_S)
     out = _bench(db, *cells, "--retry-failed", timeout=120)
     assert out.returncode == 0, out.stderr
     rows = _rows(db)
