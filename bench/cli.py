@@ -282,10 +282,18 @@ def _filters(args: argparse.Namespace, store: Store) -> dict[str, Any]:
         known = sorted(set(problems.names()) | stored["problem"])
         if name not in known:
             raise UnknownNameError("problem (--problems)", name, known)
-    for name in method_names or ():
+    for i, name in enumerate(method_names or ()):
         known = sorted(set(methods.names()) | stored["method"])
-        if name not in known and name not in stored["method_id"]:
-            raise UnknownNameError("method (--methods)", name, known)
+        if name in known or name in stored["method_id"]:
+            continue
+        found = runner.matching_method_ids(name, stored["method_id"]) if "[" in name else []
+        if len(found) > 1:
+            raise InvalidDataError("--methods", f"{name!r} names {len(found)} stored method ids ({', '.join(found)}); "
+                                                f"give more of the parameters")
+        if not found:
+            same = sorted(i for i in stored["method_id"] if runner.split_method_id(i)[0] == name.partition("[")[0])
+            raise UnknownNameError("method (--methods)", name, same or known)
+        method_names[i] = found[0]
     statuses = runner.parse_names(getattr(args, "status", None))
     for status in statuses or ():
         if status not in STATUSES:
@@ -477,8 +485,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"results database (SQLite; default ./{DEFAULT_PATH})")
     filters = argparse.ArgumentParser(add_help=False)
     filters.add_argument("--problems", metavar="A,B", help="only these problems")
-    filters.add_argument("--methods", metavar="X,Y", help="only these methods (names, or full ids as "
-                                                          "`show` lists them: 'ltr[q=10]')")
+    filters.add_argument("--methods", metavar="X,Y", help="only these methods (names, or ids as `show` "
+                                                          "lists them; 'ltr[q=10]' names the one stored ltr id with q=10)")
     row_filters = argparse.ArgumentParser(add_help=False)
     row_filters.add_argument("--status", metavar="S,T", help=f"only rows with these statuses ({', '.join(STATUSES)})")
     row_filters.add_argument("--seeds", metavar="0-4|0,2,5", help="only these seeds")

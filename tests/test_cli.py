@@ -226,3 +226,20 @@ def test_a_report_removes_only_its_own_figures_it_no_longer_links(tmp_path):
     assert removed == ["old.png"]
     assert sorted(p.name for p in figures.glob("*.png")) == ["kept.png", "users-own.png"]
     assert json.loads((figures / document.MANIFEST).read_text()) == ["kept.png", "new.png"]
+
+
+def test_methods_filter_takes_a_method_id_by_the_parameters_it_gives(tmp_path, capsys):
+    # ltr's stored ids carry form= as well as q= (form splits its series): 'ltr[q=10]' names the one
+    # stored id with q=10, 'ltr[q=1000]' two of them (an error naming both), 'ltr[q=7]' none.
+    path = str(tmp_path / "ltr.sqlite")
+    assert main(["run", "--db", path, "--problems", "doyle", "--methods", "ltr", "--param", "q=10,1000",
+                 "--quiet"]) == 0
+    assert main(["run", "--db", path, "--problems", "doyle", "--methods", "ltr", "--param", "q=1000",
+                 "--param", "form=current", "--quiet"]) == 0
+    capsys.readouterr()
+    rc, out, _ = _run(capsys, "show", "--db", path, "--methods", "ltr[q=10.0]")
+    assert rc == 0 and "ltr[form=delayed,q=10]" in out and "q=1000" not in out
+    rc, _, err = _run(capsys, "show", "--db", path, "--methods", "ltr[q=1000]")
+    assert rc == 2 and "ltr[form=current,q=1000], ltr[form=delayed,q=1000]" in err
+    rc, _, err = _run(capsys, "show", "--db", path, "--methods", "ltr[q=7]")
+    assert rc == 2 and "unknown method (--methods) 'ltr[q=7]'" in err and "ltr[form=delayed,q=10]" in err

@@ -380,6 +380,59 @@ def labelled_id(method: Any, params: Mapping[str, Any], defaults: Mapping[str, A
     return method_id(method.name, params, {k: v for k, v in defaults.items() if k not in always})
 
 
+def split_method_id(text: str) -> tuple[str, dict[str, str]]:
+    """``"ltr[form=delayed,q=10]"`` -> ``("ltr", {"form": "delayed", "q": "10"})``; a bare name has no parameters.
+
+    Raises
+    ------
+    InvalidDataError
+        For brackets that do not close or a parameter without ``=``.
+    """
+    name, bracket, rest = text.strip().partition("[")
+    if not bracket:
+        return name, {}
+    if not rest.endswith("]"):
+        raise InvalidDataError("method id", f"{text!r} has no closing ']'")
+    params = {}
+    for part in parse_names(rest[:-1]) or ():
+        key, sep, value = part.partition("=")
+        if not sep or not key.strip():
+            raise InvalidDataError("method id", f"expected NAME=VALUE inside the brackets of {text!r}, got {part!r}")
+        params[key.strip()] = value.strip()
+    return name.strip(), params
+
+
+def _same_text_value(a: str, b: str) -> bool:
+    """Two parameter values of method ids: equal as text, or as numbers (``10`` and ``10.0``)."""
+    if a == b:
+        return True
+    try:
+        return [float(x) for x in a.split(";")] == [float(x) for x in b.split(";")]
+    except ValueError:
+        return False
+
+
+def matching_method_ids(text: str, method_ids: Iterable[str]) -> list[str]:
+    """The ids among ``method_ids`` that ``text`` names: itself if present, else every id of the same method
+    whose parameters include each ``k=v`` that ``text`` gives (``ltr[q=10]`` names ``ltr[form=delayed,q=10]``).
+
+    Examples
+    --------
+    >>> matching_method_ids("ltr[q=10]", ["ltr[form=delayed,q=10]", "ltr[form=delayed,q=100]", "lqg"])
+    ['ltr[form=delayed,q=10]']
+    """
+    ids = sorted(set(method_ids))
+    if text in ids:
+        return [text]
+    name, given = split_method_id(text)
+    found = []
+    for candidate in ids:
+        other, params = split_method_id(candidate)
+        if other == name and all(k in params and _same_text_value(v, params[k]) for k, v in given.items()):
+            found.append(candidate)
+    return found
+
+
 # --------------------------------------------------------------------------- one cell
 def method_facts(method_name: str, params: Mapping[str, Any]) -> dict[str, Any]:
     """The row columns a method declares about itself: ``access``, ``series`` (how the report groups it) and
