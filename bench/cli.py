@@ -35,6 +35,7 @@ import json
 import os
 import shlex
 import sys
+import textwrap
 from collections import Counter
 from pathlib import Path
 from typing import Any, Sequence
@@ -109,7 +110,7 @@ def _store(args: argparse.Namespace, *, readonly: bool = False) -> Store:
 
 
 def _plan(args: argparse.Namespace) -> list[runner.Cell]:
-    suite = suites.get(args.suite)
+    suite = suites.get(args.suite or suites.default_for(bool(args.problems or args.methods)))
     overrides: dict[str, list[str]] = {}
     for text in args.param or ():
         name, values = runner.parse_param(text)
@@ -261,9 +262,17 @@ def cmd_list(args: argparse.Namespace, argv: Sequence[str]) -> int:
     for kind, b in broken:
         out.append(f"  BROKEN {kind} {b.name}  from {b.source}: {b.error}")
     out.append("")
-    out.append("Suites:")
+    out.append("Suites (cells as planned now; cost as measured on an AMD EPYC virtual machine with 2 cores):")
     for name in suites.names():
-        out.append(f"  {name:<18} {suites.get(name).description}")
+        suite = suites.get(name)
+        try:
+            cells = f"{len(runner.plan(suite.entries, suite=name))} cells"
+        except LqgBenchError as exc:  # a suite naming a method or parameter that is not installed
+            cells = f"not runnable here ({exc})"
+        out += textwrap.wrap(suite.description, width=TERMINAL_WIDTH, initial_indent=f"  {name:<19} ",
+                             subsequent_indent=" " * 22, break_on_hyphens=False)
+        out += textwrap.wrap(f"{cells}; {suite.cost}", width=TERMINAL_WIDTH, initial_indent=" " * 6,
+                             subsequent_indent=" " * 8, break_on_hyphens=False)
     out.append("")
     out.append(f"Executors: {', '.join(EXECUTORS)}")
     if stored is not None:
@@ -502,7 +511,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", parents=[common, filters, tables],
                          help="compute cells (resumes; default: the quick suite)")
-    run.add_argument("--suite", default="quick", help="suite to run (see `list`; default quick)")
+    run.add_argument("--suite", help="suite to run (see `list`; default: quick, or defaults where --problems or "
+                                     "--methods select the cells)")
     run.add_argument("--seeds", metavar="0-4|0,2,5", help="seeds (replace the suite's seeds)")
     run.add_argument("--param", action="append", metavar="[PROBLEM:]NAME=V1,V2",
                      help="sweep a parameter of the selected methods that have it; PROBLEM:NAME on that "

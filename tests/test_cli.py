@@ -14,6 +14,7 @@ import pytest
 from test_runner import REPO, harness_plugin  # noqa: F401 - fixture
 
 from bench.cli import main, recorded_command
+from bench.harness import runner, suites
 from bench.harness.progress import Progress, clock
 from bench.harness.runner import Cell
 from bench.harness.store import Store
@@ -150,7 +151,9 @@ def test_python_dash_m_bench_entry_point(tmp_path):
     assert "lqg  " in proc.stdout and "J/J_LQG" in proc.stdout
 
 
-def test_progress_bar_on_a_terminal():
+def test_progress_bar_on_a_terminal(monkeypatch):
+    monkeypatch.setenv("COLUMNS", "100")  # the bar fits the terminal; this one is 100 columns wide
+
     class Tty(io.StringIO):
         def isatty(self):
             return True
@@ -243,3 +246,15 @@ def test_methods_filter_takes_a_method_id_by_the_parameters_it_gives(tmp_path, c
     assert rc == 2 and "ltr[form=current,q=1000], ltr[form=delayed,q=1000]" in err
     rc, _, err = _run(capsys, "show", "--db", path, "--methods", "ltr[q=7]")
     assert rc == 2 and "unknown method (--methods) 'ltr[q=7]'" in err and "ltr[form=delayed,q=10]" in err
+
+
+def test_run_without_suite_is_quick_and_a_selection_runs_the_default_budgets(tmp_path, capsys):
+    # a documented `--problems/--methods` command computes the budgets it names, not the quick suite's
+    db = str(tmp_path / "plan.sqlite")
+    rc, out, _ = _run(capsys, "run", "--db", db, "--dry-run", "--problems", "doyle", "--methods", "structured-frontier")
+    assert rc == 0 and "structured-frontier[m_d_factor=1.1]" in out and "n_starts" not in out
+    rc, out, _ = _run(capsys, "run", "--db", db, "--dry-run", "--suite", "quick", "--problems", "doyle",
+                      "--methods", "structured-frontier")
+    assert rc == 0 and "structured-frontier[m_d_factor=1.25,n_starts=2]" in out
+    rc, _, err = _run(capsys, "run", "--db", db, "--dry-run")
+    assert rc == 0 and f"{len(runner.plan(suites.get('quick').entries))} cells selected" in err

@@ -307,6 +307,32 @@ def test_paper_suite_plan():
     assert len([c for c in cells if c.method == "lqg"]) == 2
 
 
+def test_quick_suite_runs_every_method_on_every_problem_at_its_own_quick_budget():
+    quick = suites.get("quick")
+    cells = runner.plan(quick.entries, suite="quick")
+    built_in = [n for n in problems.names() if n not in problems.compleib.NAMES]
+    assert {(c.problem, c.method) for c in cells} == {(p, m) for p in built_in for m in methods.names()}
+    for method, values in suites.QUICK_BUDGETS.items():
+        for key, allowed in values.items():
+            assert {c.params[key] for c in cells if c.method == method} == set(allowed), (method, key)
+    # a budget belongs to its method: rl-robust's n_starts does not touch structured-frontier's grid
+    frontier = [c for c in cells if c.method == "structured-frontier"]
+    assert {c.params["n_starts"] for c in frontier} == {2} and {c.seed for c in frontier} == {0, 1}
+    # rl-search's problem-dependent defaults stay: 8 annealed chains where a problem has no search box
+    assert {c.params["n_init"] for c in cells if c.method == "rl-search" and c.problem == "two-mass-spring"} == {8}
+    # --param replaces a suite's value, for every method that has the parameter
+    again = runner.plan(quick.entries, methods=["rl-robust"], problems=["doyle"], params={"n_starts": ["3"]})
+    assert {c.params["n_starts"] for c in again} == {3}
+
+
+def test_method_params_naming_a_missing_method_or_parameter_is_a_clear_error():
+    for values, match in (({"not-a-method": {"q": (1.0,)}}, "not-a-method"),
+                          ({"ltr": {"n_starts": (1,)}}, "parameter of method 'ltr'")):
+        suite = Suite("s", "", (SuiteEntry(problems=("doyle",), methods=("ltr",), method_params=values),))
+        with pytest.raises(UnknownNameError, match=match):
+            runner.plan(suite.entries, suite="s")
+
+
 # --------------------------------------------------------------------------- running
 def _cells(names: list[str]) -> list[runner.Cell]:
     return runner.plan((SuiteEntry(seeds=(0,)),), problems=["doyle"], methods=names,

@@ -242,6 +242,13 @@ def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = No
                     if key not in method.parameters:
                         raise UnknownNameError(f"parameter of method {name!r}{where}", key, list(method.parameters))
             objs.append(method)
+        for name, values in entry.method_params.items():
+            if name not in method_registry.names():
+                raise UnknownNameError(f"method{where}", name, method_registry.names())
+            for key in values:
+                if key not in method_registry.get(name).parameters:
+                    raise UnknownNameError(f"parameter of method {name!r}{where}", key,
+                                           list(method_registry.get(name).parameters))
         blocks.append((entry, probs, objs))
 
     overrides, per_problem = _split_overrides(params or {}, blocks)
@@ -257,11 +264,13 @@ def plan(entries: Iterable["SuiteEntry"], *, problems: Sequence[str] | None = No
             try:
                 grid.update({k: [_normalise(method, k, v) for v in vals]
                              for k, vals in entry.params.items() if k in method.parameters})
+                own_values = entry.method_params.get(method.name, {})
+                grid.update({k: [_normalise(method, k, v) for v in vals] for k, vals in own_values.items()})
                 grid.update({k: [method.coerce(k, v) for v in vals]
                              for k, vals in overrides.items() if k in method.parameters})
             except InvalidDataError as exc:
                 raise type(exc)(f"{exc.field} of method {method.name!r}", exc.reason) from None
-            given = {k for k in (*entry.params, *overrides) if k in method.parameters}
+            given = {k for k in (*entry.params, *own_values, *overrides) if k in method.parameters}
             method_seeds = entry_seeds if method.stochastic else entry_seeds[:1]
             for problem in probs:
                 settings = problem_settings(problem, method)

@@ -2,14 +2,20 @@
 
 A `Suite` is a list of `SuiteEntry`; `bench.harness.runner.plan` expands each entry into cells. An entry
 names its problems and methods (``None`` = every registered one), parameter values to sweep
-(``params``: name -> values; applied to the entry's methods that have that parameter), whether the
-methods' own ``grid`` is swept as well (``use_grid``), and the seeds.
+(``params``: name -> values; applied to the entry's methods that have that parameter), values for one
+method only (``method_params``: method -> name -> values, e.g. the quick suite's budgets), whether the
+methods' own ``grid`` is swept as well (``use_grid``), and the seeds. ``--param`` values replace both.
 
 Built-in suites
 ---------------
 ``quick``
     Every problem but the COMPleib plants (plugins included) x every method, each method's default
-    grid, seeds 0-1 (the default of ``run``).
+    grid, seeds 0-1, at quick budgets (`QUICK_BUDGETS`: fewer starts, steps, targets and basis sizes
+    for the searches and the frontier methods; depth belongs to the other suites). What ``run``
+    runs without ``--suite``, ``--problems`` or ``--methods``.
+``defaults``
+    The same problems, methods and seeds at every method's default budgets: what ``run`` selects
+    from when ``--problems`` or ``--methods`` is given without ``--suite`` (`default_for`).
 ``paper-seed``, ``paper-seed-doyle``, ``paper-seed-flexible``
     The paper suite's sampled searches under Algorithm 1 as printed (``step_rule=seed``; step sizes
     1e-10 on Doyle and 1 on the flexible system, from the authors' published code, since the seed
@@ -28,7 +34,7 @@ Built-in suites
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
 from bench.kernel.errors import UnknownNameError
@@ -51,6 +57,9 @@ class SuiteEntry:
         Also sweep each method's own ``grid`` (parameters not in ``params``).
     exclude : tuple of str
         Problems left out when ``problems`` is None (every registered problem but these).
+    method_params : mapping
+        Method name -> parameter name -> tuple of values, for that method only; they replace the
+        method's grid and ``params`` for those parameters (``--param`` replaces them in turn).
     """
 
     problems: tuple[str, ...] | None = None
@@ -59,15 +68,27 @@ class SuiteEntry:
     seeds: tuple[int, ...] = (0, 1, 2)
     use_grid: bool = True
     exclude: tuple[str, ...] = ()
+    method_params: Mapping[str, Mapping[str, tuple[Any, ...]]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
 class Suite:
-    """A named list of entries."""
+    """A named list of entries.
+
+    Attributes
+    ----------
+    name, description : str
+        As ``bench list`` prints them.
+    entries : tuple of SuiteEntry
+        What it runs.
+    cost : str
+        What a run of it costs, as measured (cells, and wall or summed cell time on a named machine).
+    """
 
     name: str
     description: str
     entries: tuple[SuiteEntry, ...]
+    cost: str = "not measured"
 
 
 _B_LEVELS = (0.0, 0.1, 0.2, 0.3, 0.4)
@@ -114,23 +135,51 @@ _PAPER_SEED_FLEXIBLE = (
 _COMPLEIB_SMALL = (SuiteEntry(problems=compleib.small_names(), seeds=(0,)),)
 _COMPLEIB = (SuiteEntry(problems=tuple(n for n in compleib.NAMES if n not in compleib.NOT_POSED), seeds=(0,)),)
 
+# Measured: `python -m bench run` from a fresh environment (README, "Install and run").
+_QUICK_COST = "2 min wall with --jobs 2"
+
+# The quick suite's budgets: every method on every problem, at a fraction of the default work (the
+# default budgets are the other suites' and a plain `--problems/--methods` run's).
+QUICK_BUDGETS: dict[str, dict[str, tuple[Any, ...]]] = {
+    "structured-frontier": {"n_starts": (2,), "m_d_factor": (1.25,)},
+    "rl-robust": {"n_starts": (2,), "m_d_factor": (1.25,)},
+    "rl-rollout": {"n_init": (8,), "n_steps": (15,)},
+    "rl-search": {"n_steps": (50,), "anneal_steps": (300,), "b": (0.0, 0.4)},
+    "youla-frontier": {"n_basis": (4, 16), "m_d_factor": (1.1, 1.5)},
+}
+
+_EVERYTHING_BUT_COMPLEIB = SuiteEntry(seeds=(0, 1), exclude=compleib.NAMES)
+
 SUITES: dict[str, Suite] = {
-    "quick": Suite("quick", "every problem but the COMPleib plants x every method at its default grid, seeds 0-1 "
-                            "(a few minutes)", (SuiteEntry(seeds=(0, 1), exclude=compleib.NAMES),)),
+    "quick": Suite("quick", "every problem but the COMPleib plants x every method at its default grid and quick "
+                            "budgets, seeds 0-1",
+                   (replace(_EVERYTHING_BUT_COMPLEIB, method_params=QUICK_BUDGETS),), cost=_QUICK_COST),
+    "defaults": Suite("defaults", "every problem but the COMPleib plants x every method at its default grid and "
+                                  "budgets, seeds 0-1 (what --problems/--methods select from without --suite)",
+                      (_EVERYTHING_BUT_COMPLEIB,), cost="19 min of summed cell time, 9 min 32 s wall with --jobs 2"),
     "paper": Suite("paper", "the seed paper's experiments: rl-search at b in {0,...,0.4} (sampled, and over the "
-                            "whole support) and lqg, doyle (20+5 seeds) and flexible (25+5 seeds)", _PAPER_DOYLE + _PAPER_FLEXIBLE),
-    "paper-doyle": Suite("paper-doyle", "the paper suite, Doyle's example only", _PAPER_DOYLE),
-    "paper-flexible": Suite("paper-flexible", "the paper suite, the flexible system only", _PAPER_FLEXIBLE),
+                            "whole support) and lqg, doyle (20+5 seeds) and flexible (25+5 seeds)", _PAPER_DOYLE + _PAPER_FLEXIBLE,
+                   cost="67 min of summed cell time (Doyle 6, flexible 61)"),
+    "paper-doyle": Suite("paper-doyle", "the paper suite, Doyle's example only", _PAPER_DOYLE,
+                         cost="6 min of summed cell time"),
+    "paper-flexible": Suite("paper-flexible", "the paper suite, the flexible system only", _PAPER_FLEXIBLE,
+                            cost="61 min of summed cell time"),
     "paper-seed": Suite("paper-seed", "the paper suite's sampled searches under the seed's rule as printed "
                                       "(step_rule=seed, the authors' step sizes), doyle and flexible",
-                        _PAPER_SEED_DOYLE + _PAPER_SEED_FLEXIBLE),
-    "paper-seed-doyle": Suite("paper-seed-doyle", "the paper-seed suite, Doyle's example only", _PAPER_SEED_DOYLE),
+                        _PAPER_SEED_DOYLE + _PAPER_SEED_FLEXIBLE,
+                        cost="Doyle's half 3 min of summed cell time; the flexible half not measured"),
+    "paper-seed-doyle": Suite("paper-seed-doyle", "the paper-seed suite, Doyle's example only", _PAPER_SEED_DOYLE,
+                              cost="3 min of summed cell time"),
     "paper-seed-flexible": Suite("paper-seed-flexible", "the paper-seed suite, the flexible system only",
-                                 _PAPER_SEED_FLEXIBLE),
+                                 _PAPER_SEED_FLEXIBLE, cost="not measured"),
     "compleib-small": Suite("compleib-small", f"the COMPleib plants of order <= {compleib.SMALL_ORDER} x every method "
-                                              "at its default grid, seed 0", _COMPLEIB_SMALL),
+                                              "at its default grid, seed 0", _COMPLEIB_SMALL,
+                            cost="88 min with --jobs 2 --timeout 120 (22 of them without structured-frontier "
+                                 "and rl-robust)"),
     "compleib": Suite("compleib", "every posed COMPleib plant x every method at its default grid, seed 0 "
-                                  "(orders up to 480: run it on a cluster, docs/cluster.md)", _COMPLEIB),
+                                  "(orders up to 480: run it on a cluster, docs/cluster.md)", _COMPLEIB,
+                      cost="compleib-small, then 30 min on a 2-worker Dask LocalCluster for the plants above "
+                           "order 20 (docs/cluster.md)"),
 }
 
 
@@ -139,6 +188,12 @@ def get(name: str) -> Suite:
     if name not in SUITES:
         raise UnknownNameError("suite", name, list(SUITES))
     return SUITES[name]
+
+
+def default_for(selected: bool) -> str:
+    """The suite ``run`` uses without ``--suite``: ``defaults`` where ``--problems`` or ``--methods`` select
+    the cells (so a documented command computes the budgets it names), else ``quick``."""
+    return "defaults" if selected else "quick"
 
 
 def names() -> list[str]:
