@@ -59,6 +59,7 @@ import scipy.io
 import scipy.linalg
 import scipy.sparse
 
+from bench.kernel import blas_threads
 from bench.kernel.errors import InvalidProblemError, UnknownNameError
 from bench.kernel.riccati import stabilising_dare
 from problems.problem import ContinuousOrigin, Problem, ProblemSummary, zoh
@@ -247,6 +248,13 @@ def pose(name: str) -> Problem:
 
 @lru_cache(maxsize=None)
 def _pose(name: str) -> tuple[Problem, Posing]:
+    # One BLAS thread: whether a Riccati equation is solvable can hinge on rounding (LAH's filter DARE
+    # fails with one thread and not with two), and the posed problem must not depend on the thread count.
+    with blas_threads.limited(1):
+        return _pose_single_threaded(name)
+
+
+def _pose_single_threaded(name: str) -> tuple[Problem, Posing]:
     plant = load(name)
     A, B1, B2, C1, C, D12, D21 = plant.A, plant.B1, plant.B2, plant.C1, plant.C, plant.D12, plant.D21
     n, q = plant.n_states, B1.shape[1]
