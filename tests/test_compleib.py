@@ -8,6 +8,9 @@ exact cost with a cross weight and correlated noise.
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import control
 import numpy as np
@@ -148,18 +151,22 @@ def test_source_exposes_the_continuous_data_and_the_rule():
 def test_methods_state_why_they_skip_a_plant():
     """Each method is asked first (`supports`, from the interface alone); a reason becomes a skipped row."""
     import methods
-    from bench.toolkit.environment import env_spec
+    from bench.toolkit.environment import EnvSpec, env_spec
 
-    big, small = env_spec(problems.get("CM1")), env_spec(problems.get("HE1"))  # orders 20 and 4
+    def spec(name: str) -> EnvSpec:  # the sizes a plan reads from the data file, without posing the plant
+        s = problems.summary(name)
+        return EnvSpec("env-test", s.n_inputs, s.n_outputs, 0.01, s.n_states)
+
+    big, small = spec("CM1"), env_spec(problems.get("HE1"))  # orders 20 and 4
     for name in ("hinf-lmi", "h2hinf-lmi"):
         assert "plant order 20 > 10" in methods.get(name).supports(big)
         assert methods.get(name).supports(small) is None
     for name in ("rl-search", "structured-frontier"):
         assert methods.get(name).supports(small) is None
-        assert methods.get(name).supports(env_spec(problems.get("AC14"))).startswith("plant order 40 > 20")
+        assert methods.get(name).supports(spec("AC14")).startswith("plant order 40 > 20")
     assert methods.get("rl-rollout").supports(env_spec(problems.get("doyle"))) is None
     for name in ("lqg", "ltr"):
-        assert methods.get(name).supports(env_spec(problems.get("CM5"))) is None
+        assert methods.get(name).supports(spec("CM5")) is None
 
 
 def test_frontier_targets_are_relative_to_the_plant():
@@ -183,3 +190,14 @@ def test_describe_gives_the_posed_sizes_and_title_without_posing():
         posed = problems.get(name)
         assert (n, m, p, title) == (posed.n_states, posed.n_inputs, posed.n_outputs, posed.title)
     assert problems.describe("doyle")[:3] == (2, 1, 1)  # an eagerly built problem describes itself
+
+
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_the_posing_does_not_depend_on_the_blas_thread_count(threads):
+    # LAH's filter DARE is solvable in floating point with two BLAS threads and not with one; posing
+    # runs single-threaded, so every machine poses the same problem (with the process-noise term).
+    code = "from problems import compleib; print(compleib.posing('LAH').regularisations())"
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "Bw W Bw' + 9.28e-13 I"
