@@ -58,6 +58,16 @@ def test_compared_problems_and_series():
     assert comp.series == ("A", "B", "C")  # the reference series is left out; D only ran on P5
 
 
+def test_a_problem_with_only_its_reference_is_not_compared():
+    # a plant where only the reference ran would count as a problem every series fails on
+    LQG_M_D["P6"], ORDER["P6"] = 1.3, 40
+    try:
+        comp = cp.compared([*ROWS, ref("P6")])
+    finally:
+        del LQG_M_D["P6"], ORDER["P6"]
+    assert list(comp.problems) == ["P1", "P2", "P3", "P4"] and comp.reference_only == ("P6",)
+
+
 def test_best_costs_and_ratios_by_hand():
     costs = cp.best_costs(ROWS, 1.5)
     assert costs == {"P1": {"A": 2.0, "B": 4.0, "C": 3.0}, "P2": {"A": 1.5, "B": 1.5, "C": INF},

@@ -80,16 +80,20 @@ class Compared:
         Labels of the non-reference series with a row on any of these problems, sorted.
     left_out : tuple of str
         Problems with rows but no stored reference.
+    reference_only : tuple of str
+        Problems whose only rows are the reference's (nothing to compare with it).
     """
 
     problems: dict[str, list[dict[str, Any]]]
     lqg_m_d: dict[str, float]
     series: tuple[str, ...]
     left_out: tuple[str, ...]
+    reference_only: tuple[str, ...] = ()
 
 
 def compared(rows: Iterable[dict[str, Any]]) -> Compared:
-    """The problems (those with a stored LQG reference) and series (non-reference) of the comparison.
+    """The problems (those with a stored LQG reference and a row of another series) and series
+    (non-reference) of the comparison.
 
     Parameters
     ----------
@@ -102,15 +106,17 @@ def compared(rows: Iterable[dict[str, Any]]) -> Compared:
     """
     kept: dict[str, list[dict[str, Any]]] = {}
     lqg_m_d: dict[str, float] = {}
-    left_out = []
+    left_out, reference_only = [], []
     for problem, prows in by_problem(rows).items():
         ref = reference_of(prows)
         if ref is None:
             left_out.append(problem)
+        elif all(series_of(r)["reference"] for r in prows):
+            reference_only.append(problem)
         else:
             kept[problem], lqg_m_d[problem] = prows, ref.m_d
     series = sorted({s["label"] for prows in kept.values() for s in map(series_of, prows) if not s["reference"]})
-    return Compared(kept, lqg_m_d, tuple(series), tuple(left_out))
+    return Compared(kept, lqg_m_d, tuple(series), tuple(left_out), tuple(reference_only))
 
 
 def best_costs(rows: Iterable[dict[str, Any]], relative_target: float) -> dict[str, dict[str, float]]:
@@ -404,6 +410,9 @@ def cross_problem_section(rows: list[dict[str, Any]], figures_dir: Path) -> str:
               "is left out (its margin is `m_d_LQG`)."]
     if comp.left_out:
         parts += ["", f"Left out (no LQG reference stored): {_names(comp.left_out)}."]
+    if comp.reference_only:
+        parts += ["", f"Left out (only the LQG reference stored, no other method's row): "
+                      f"{_names(comp.reference_only)}."]
     headers, body = problems_table(rows)
     parts += ["", "### Problems", "",
               "Order: the plant's number of states (— where the rows predate that column). Largest m_d: of any "
