@@ -21,11 +21,17 @@ the committed store by a compact copy of ``STORE``. ``python -m bench report
 
 Every block ends with its provenance: how many rows it reads, the commands that computed them (as
 stored with each row) and their git revisions.
+
+The tables of docs/problems.md pair each problem's stored ``lqg`` row with its definition: sizes,
+sample time and, for a COMPleib plant, its posing (`problems.compleib.posing`, about a minute for all
+of them, once per process); a problem without a stored row, or whose row was computed for another
+sample time or order, shows a marked cell and the command that computes it.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import re
 import statistics
@@ -34,8 +40,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
+import numpy as np
+
+import problems
 from bench.harness.store import Store
+from bench.kernel.controller import Controller
 from bench.kernel.errors import UnknownNameError
+from bench.kernel.scoring import closed_loop
 from bench.report.cross_problem import best_costs, compared
 from bench.report.margin_tradeoff import (
     RELATIVE_MATCHED,
@@ -45,13 +56,14 @@ from bench.report.margin_tradeoff import (
 from bench.report.series import is_point, reference_of
 from bench.report.tables import markdown_table, short_revision
 from problems import compleib
+from problems.problem import Problem
 
 Row = dict[str, Any]
 
 #: The results store behind the documentation's tables, relative to the repository root.
 DOCS_STORE = "docs/data/results.sqlite"
 #: Pages (relative to the repository root) whose generated blocks `main` refreshes.
-PAGES = ("README.md", "docs/baselines.md", "docs/rl-search.md", "docs/rollouts.md")
+PAGES = ("README.md", "docs/baselines.md", "docs/problems.md", "docs/rl-search.md", "docs/rollouts.md")
 
 _BEGIN = re.compile(r"^<!-- generated: (?P<name>[a-z0-9-]+) -->$", re.M)
 _END = "<!-- end generated -->"
@@ -370,6 +382,17 @@ def _is_compleib(row: Row) -> bool:
     return row.get("problem") in compleib.NAMES
 
 
+@functools.lru_cache(maxsize=1)
+def _small_compleib() -> frozenset[str]:
+    return frozenset(compleib.small_names())
+
+
+def _is_small_compleib(row: Row) -> bool:
+    """A row of a COMPleib plant of order <= 20 (the ``compleib-small`` suite; the larger plants hold only
+    their ``lqg`` rows, which the catalog of docs/problems.md reads)."""
+    return row.get("problem") in _small_compleib()
+
+
 def target_comparison(rows: Sequence[Row]) -> str:
     """Per problem and absolute target ``m_d``: ``rl-robust`` (mean ± std over seeds) beside
     ``structured-frontier`` at the same target and the cheapest ``rl-search`` trial with that margin."""
@@ -534,6 +557,197 @@ def commands_table(rows: Sequence[Row]) -> str:
     return markdown_table(["command", "rows", "statuses"], body)
 
 
+# ------------------------------------------------------------------------------------------- problems
+#: The problems that are not COMPleib plants, in the order docs/problems.md describes them.
+_TEXTBOOK = ("doyle", "flexible", "two-mass-spring", "distillation", "spinning-satellite", "boeing747-lateral")
+#: The problems whose ``Ts`` was chosen from the LQG loop's fastest pole (the seed's two have the seed's).
+_SAMPLED = _TEXTBOOK[2:]
+#: Time unit of each problem that does not count in seconds.
+_TIME_UNIT: Mapping[str, str] = {"distillation": "min"}
+#: Cell of a problem without a stored LQG row, and of one whose row was computed for another posing.
+NO_ROW, STALE_ROW = "no row", "stale row"
+
+
+def is_lqg_reference(row: Row) -> bool:
+    """Whether ``row`` is a problem's reference: method ``lqg``, status ok, seed 0."""
+    return row.get("method") == "lqg" and row.get("status") == "ok" and row.get("seed") == 0
+
+
+def lqg_rows(rows: Iterable[Row]) -> dict[str, Row]:
+    """``{problem: row}`` of the `is_lqg_reference` rows (the latest, where a problem has several)."""
+    chosen = sorted((r for r in rows if is_lqg_reference(r)), key=lambda r: str(r.get("date") or ""))
+    return {r["problem"]: r for r in chosen}
+
+
+def fits(row: Row, problem: Problem) -> bool:
+    """Whether ``row`` was computed on ``problem`` as it is posed now (same order and sample time).
+
+    Parameters
+    ----------
+    row : dict
+        A stored row with its ``controller`` record.
+    problem : problems.Problem
+        The problem the row names.
+
+    Returns
+    -------
+    bool
+        False where the row's plant order or its controller's sample time differ from the problem's.
+    """
+    controller = row.get("controller") or {}
+    order = row.get("problem_order")
+    return ((order is None or order == problem.n_states)
+            and math.isclose(float(controller.get("dt", problem.Ts)), problem.Ts, rel_tol=1e-9))
+
+
+def _reference_or_mark(found: Mapping[str, Row], name: str, problem: Problem) -> Row | str:
+    row = found.get(name)
+    if row is None:
+        return NO_ROW
+    return row if fits(row, problem) else STALE_ROW
+
+
+def missing_note(missing: Sequence[str], stale: Sequence[str] = ()) -> str:
+    """The line under a table naming the problems without a usable ``lqg`` row and the command that adds
+    them ("" where there are none)."""
+    if not missing and not stale:
+        return ""
+    parts = []
+    if missing:
+        parts.append(f"no stored `lqg` row (status ok, seed 0) for {', '.join(f'`{n}`' for n in missing)}")
+    if stale:
+        parts.append(f"the `lqg` rows of {', '.join(f'`{n}`' for n in stale)} were computed for another "
+                     f"sample time or order (`{STALE_ROW}`; add `--force` to recompute them)")
+    text, names = "; ".join(parts), ",".join([*missing, *stale])
+    return (f"*{text[0].upper() + text[1:]}: `python -m bench run --db {DOCS_STORE} --problems {names} "
+            f"--methods lqg` computes them.*")
+
+
+def _marked(found: Mapping[str, Row | str]) -> tuple[list[str], list[str]]:
+    return ([n for n, r in found.items() if r == NO_ROW], [n for n, r in found.items() if r == STALE_ROW])
+
+
+def catalog_row(name: str, reference: Row | str) -> list[str]:
+    """The catalog line of problem ``name``: sizes, ``Ts`` and why, noise and weights, cross terms and
+    regularisations from its definition (a COMPleib plant's `problems.compleib.posing`), then ``J_LQG``
+    and ``m_d`` of its stored ``reference`` row (or the mark `NO_ROW` / `STALE_ROW` in their place)."""
+    p = problems.get(name)
+    cross = ", ".join(k for k, v in (("N", p.N), ("S", p.S)) if np.any(v)) or "—"
+    if name in compleib.NAMES:
+        posing = compleib.posing(name)
+        why = f"{compleib.STEP:g}/omega, omega = {_g(posing.omega, 3)} rad/s ({posing.omega_from})"
+        noise, regularised = "rule (problems.compleib)", posing.regularisations()
+    else:
+        why, noise, regularised = "see the problem's notes", "per problem (notes)", "—"
+    scores = ([reference] * 2 if isinstance(reference, str)
+              else [_g(reference["cost"]), _g(reference["m_d"])])
+    return [f"`{name}`", f"{p.n_states} / {p.n_inputs} / {p.n_outputs}", f"{p.Ts:g} {_TIME_UNIT.get(name, 's')}",
+            why, noise, cross, regularised, *scores]
+
+
+def not_posed_list() -> str:
+    """The COMPleib plants that are not posed (`problems.compleib.NOT_POSED`), one bullet each, with why."""
+    return "COMPleib plants not posed:\n\n" + "\n".join(
+        f"- `{name}` ({compleib.load(name).n_states} states): {why}." for name, why in compleib.NOT_POSED.items())
+
+
+def catalog_table(rows: Sequence[Row], names: Sequence[str]) -> str:
+    """One `catalog_row` per problem of ``names``, the problems without a usable ``lqg`` row, then the
+    COMPleib plants that are not posed.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        Stored rows; the `is_lqg_reference` ones give ``J_LQG`` and ``m_d``.
+    names : sequence of str
+        The problems, in table order (the page's table: ``problems.names()``).
+
+    Returns
+    -------
+    str
+        Markdown. The descriptive columns are computed from the problem definitions, which poses every
+        COMPleib plant named (about a minute for all of them, once per process).
+    """
+    found = lqg_rows(rows)
+    marks = {n: _reference_or_mark(found, n, problems.get(n)) for n in names}
+    headers = ["name", "n / m / p", "Ts", "why this Ts", "noise and weights", "cross terms", "regularisations",
+               "J_lqg", "m_d (LQG)"]
+    parts = [markdown_table(headers, [catalog_row(n, marks[n]) for n in names]),
+             missing_note(*_marked(marks)), not_posed_list()]
+    return "\n\n".join(part for part in parts if part)
+
+
+def _g_inf(value: float, digits: int) -> str:
+    """`_g`, with an infinite margin written ``inf`` (no gain or phase change reaches the limit)."""
+    return "inf" if value == math.inf else _g(value, digits)
+
+
+def reference_table(rows: Sequence[Row]) -> str:
+    """Per problem that is not a COMPleib plant: its optimal LQG loop's cost, disk margins (all channels
+    and loop at a time), classical margins and closed-loop spectral radius, from its ``lqg`` row."""
+    found = lqg_rows(rows)
+    body = []
+    marks = {n: _reference_or_mark(found, n, problems.get(n)) for n in _TEXTBOOK}
+    for name, r in marks.items():
+        if isinstance(r, str):
+            body.append([f"`{name}`"] + [r] * 7)
+            continue
+        body.append([f"`{name}`", _g(r["cost"], 6), _g(r["alpha"], 6), _g(r["m_d"], 6),
+                     ", ".join(_g(a, 6) for a in r["alpha_loop"]),
+                     f"[{_g(r['gain_margin_low'], 4)}, {_g_inf(r['gain_margin_high'], 6)}]",
+                     _g_inf(r["phase_margin_deg"], 4), f"{r['spectral_radius']:.6f}"])
+    headers = ["name", "J_lqg", "alpha (all channels)", "m_d", "loop-at-a-time alpha", "classical GM",
+               "classical PM (deg)", "closed-loop spectral radius"]
+    return "\n\n".join(part for part in (markdown_table(headers, body), missing_note(*_marked(marks))) if part)
+
+
+def fastest_pole(problem: Problem, controller: Controller) -> complex:
+    """The closed-loop pole of ``problem`` under ``controller`` with the largest ``-Re s``.
+
+    Parameters
+    ----------
+    problem : problems.Problem
+        The plant, sampled at ``problem.Ts``.
+    controller : Controller
+        A controller at the same sample time.
+
+    Returns
+    -------
+    complex
+        ``s = log(z) / Ts`` of the closed-loop eigenvalue ``z`` whose ``s`` has the largest ``-Re s``
+        (of a complex pair, the one with ``Im s > 0``), in rad per time unit of ``Ts``.
+    """
+    z = np.linalg.eigvals(closed_loop(problem, controller).Acl).astype(complex)
+    s = np.log(z) / problem.Ts
+    fastest = float(np.max(-s.real))
+    return complex(max(s[-s.real >= fastest * (1 - 1e-9)], key=lambda v: v.imag))
+
+
+def _pole_text(s: complex, unit: str) -> str:
+    imag = f" {'+' if s.imag > 0 else '-'} {abs(s.imag):.3f}j" if abs(s.imag) >= 5e-4 else ""
+    return f"{s.real:.3f}{imag} rad/{unit}"
+
+
+def sample_time_table(rows: Sequence[Row]) -> str:
+    """Per problem whose ``Ts`` was chosen from its LQG loop (`_SAMPLED`): the fastest closed-loop pole of
+    the stored LQG controller (`fastest_pole`), its time constant ``tau = 1/max(-Re s)`` and ``Ts / tau``."""
+    found = lqg_rows(rows)
+    body = []
+    marks = {}
+    for name in _SAMPLED:
+        p, unit = problems.get(name), _TIME_UNIT.get(name, "s")
+        marks[name] = r = _reference_or_mark(found, name, p)
+        if isinstance(r, str):
+            body.append([f"`{name}`", r, r, f"{p.Ts:g} {unit}", r])
+            continue
+        s = fastest_pole(p, Controller.from_dict(r["controller"]))
+        tau = -1.0 / s.real
+        body.append([f"`{name}`", _pole_text(s, unit), f"{tau:.3f} {unit}", f"{p.Ts:g} {unit}",
+                     f"{p.Ts / tau:.3f}"])
+    table = markdown_table(["name", "fastest closed-loop s", "tau", "Ts", "Ts / tau"], body)
+    return "\n\n".join(part for part in (table, missing_note(*_marked(marks))) if part)
+
+
 # ------------------------------------------------------------------------------------------- registry
 def _tables() -> dict[str, DocTable]:
     paper_doyle = dict(n_init=30000, n_steps=100)
@@ -586,7 +800,15 @@ def _tables() -> dict[str, DocTable]:
         DocTable("rl-robust-targets", "rl-robust at absolute targets beside structured-frontier and rl-search",
                  _target_rows, target_comparison),
         DocTable("compleib-reach", "COMPleib plants of order <= 20: how often each series reaches each target",
-                 _is_compleib, reach_table),
+                 _is_small_compleib, reach_table),
+    ]
+    tables += [
+        DocTable("problem-catalog", "every registered problem: sizes, Ts, posing, and the LQG loop's cost and m_d",
+                 is_lqg_reference, lambda rows: catalog_table(rows, problems.names())),
+        DocTable("lqg-reference", "the LQG loop's cost and margins on the problems that are not COMPleib plants",
+                 lambda r: is_lqg_reference(r) and r.get("problem") in _TEXTBOOK, reference_table),
+        DocTable("sample-times", "the LQG loop's fastest pole against Ts, where Ts was chosen from it",
+                 lambda r: is_lqg_reference(r) and r.get("problem") in _SAMPLED, sample_time_table),
     ]
     for problem in ("doyle", "flexible"):
         tables.append(DocTable(f"matched-{problem}", f"{problem}: lowest J/J_LQG at matched disk gain margin",

@@ -5,10 +5,14 @@ import pathlib
 
 import pytest
 
+import bench
+import problems
 from bench import doc_tables
 from bench.harness.store import Store
 from bench.kernel.errors import UnknownNameError
+from bench.kernel.lqg_solution import lqg_solution
 from bench.report.document import render
+from problems import compleib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -90,3 +94,67 @@ def test_check_mode_reports_a_stale_page(tmp_path, docs_rows):
     assert doc_tables.main(["--root", str(tmp_path), "--db", db, "--check"]) == 1
     assert doc_tables.main(["--root", str(tmp_path), "--db", db]) == 0  # refreshes the page
     assert doc_tables.main(["--root", str(tmp_path), "--db", db, "--check"]) == 0
+
+
+def _cells(table, name):
+    """The cells of the table line of problem ``name``."""
+    line = next(ln for ln in table.splitlines() if ln.startswith(f"| `{name}` |"))
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+@pytest.mark.parametrize("name", ["doyle", "NN2", "AC4"])
+def test_catalog_numbers_are_the_lqg_controllers_scores(name, docs_rows):
+    p = problems.get(name)
+    s = bench.score(p, lqg_solution(p).controller)
+    cells = _cells(doc_tables.catalog_table(docs_rows, [name]), name)
+    assert cells[1:3] == [f"{p.n_states} / {p.n_inputs} / {p.n_outputs}", f"{p.Ts:g} s"]
+    assert math.isclose(float(cells[-2]), s.cost, rel_tol=5e-4)
+    assert math.isclose(float(cells[-1]), s.m_d, rel_tol=5e-4)
+
+
+def test_every_registered_problem_has_its_lqg_row(docs_rows):
+    found = doc_tables.lqg_rows(docs_rows)
+    assert set(problems.names()) <= set(found)
+    assert all(doc_tables.fits(found[n], problems.get(n)) for n in problems.names())
+
+
+def test_reference_table_renders_from_synthetic_rows():
+    row = _row("doyle", "lqg", cost=137316.3, alpha=0.000652943, m_d=1.000653, alpha_loop=[0.000652943],
+               gain_margin_low=0.98018, gain_margin_high=1.000653, phase_margin_deg=math.inf,
+               spectral_radius=0.9968412, problem_order=2, controller={"dt": 0.1})
+    lines = doc_tables.reference_table([row]).splitlines()
+    assert lines[2] == ("| `doyle` | 137316 | 0.000652943 | 1.00065 | 0.000652943 | [0.9802, 1.00065] | inf "
+                        "| 0.996841 |")
+    assert lines[3] == "| `flexible` | no row | no row | no row | no row | no row | no row | no row |"
+    assert lines[-1].startswith("*No stored `lqg` row (status ok, seed 0) for `flexible`, `two-mass-spring`")
+    assert lines[-1].endswith("--problems flexible,two-mass-spring,distillation,spinning-satellite,"
+                              "boeing747-lateral --methods lqg` computes them.*")
+
+
+def test_a_missing_or_stale_lqg_row_is_a_marked_cell(docs_rows):
+    found = doc_tables.lqg_rows(docs_rows)
+    stale = dict(found["doyle"], controller=dict(found["doyle"]["controller"], dt=0.2))
+    table = doc_tables.catalog_table([stale, found["NN2"]], ["doyle", "flexible", "NN2"])
+    assert _cells(table, "doyle")[-2:] == ["stale row", "stale row"]
+    assert _cells(table, "flexible")[-2:] == ["no row", "no row"]
+    assert _cells(table, "NN2")[-2:] == [f"{found['NN2']['cost']:.4g}", f"{found['NN2']['m_d']:.4g}"]
+    assert "*No stored `lqg` row (status ok, seed 0) for `flexible`; the `lqg` rows of `doyle` were" in table
+    assert "--problems flexible,doyle --methods lqg` computes them" in table
+    times = doc_tables.sample_time_table([found["distillation"]])
+    assert _cells(times, "two-mass-spring") == ["`two-mass-spring`", "no row", "no row", "0.05 s", "no row"]
+    assert _cells(times, "distillation")[1:] == ["-2.628 rad/min", "0.380 min", "0.04 min", "0.105"]
+
+
+def test_fastest_pole_is_the_upper_one_of_the_fastest_pair():
+    p = problems.get("spinning-satellite")
+    s = doc_tables.fastest_pole(p, lqg_solution(p).controller)
+    assert abs(s - (-10.041 + 10.0j)) < 1e-3  # the filter's and regulator's poles (docs/problems.md)
+    p = problems.get("distillation")
+    s = doc_tables.fastest_pole(p, lqg_solution(p).controller)  # a double real pole, split by rounding
+    assert abs(s.real + 2.628) < 1e-3 and abs(s.imag) < 1e-6
+
+
+def test_the_compleib_comparison_counts_only_the_plants_the_suite_ran(docs_rows):
+    # the larger plants hold only their lqg rows (for the catalog): they are not compared
+    block = doc_tables.get("compleib-reach").block(docs_rows)
+    assert block.startswith(f"Plants compared: {len(compleib.small_names())}.")
