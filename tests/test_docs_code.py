@@ -139,8 +139,8 @@ def _check_command(argv: list[str], where: str) -> None:
         assert argv == _ci_test_command(), f"{where}: the test command is .ci/run's: {_ci_test_command()}"
     elif argv[:3] == ["python", "-m", "sphinx"]:
         assert (REPO / argv[argv.index("html") + 1] / "conf.py").exists(), f"{where}: no conf.py"
-    elif argv[:3] == ["python", "-m", "bench.doc_tables"] or argv[:3] == ["python", "-m", "problems.table"]:
-        assert (REPO / (argv[2].replace(".", "/") + ".py")).exists(), f"{where}: no module {argv[2]}"
+    elif argv[:3] == ["python", "-m", "bench.doc_tables"]:
+        assert (REPO / "bench" / "doc_tables.py").exists(), f"{where}: no module bench.doc_tables"
     elif head == "python" and argv[1].endswith(".py"):
         assert (REPO / argv[1]).exists(), f"{where}: no script {argv[1]}"
         _SCRIPTS.append((where, argv[1], [a.partition("=")[0] for a in argv[2:] if a.startswith("--")]))

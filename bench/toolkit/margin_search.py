@@ -80,7 +80,7 @@ _RHO_MAX = 1.0 - 1e-6
 _ROUNDS = 30
 # Objective returned at an unstable trial point (log J/j_ref is O(1) to O(30) where stable).
 _UNSTABLE_F = 1e3
-# Most SLSQP restarts from its own result within one round (`_slsqp_restarted`).
+# Most SLSQP restarts from the solution that first meets the target (`_polished`).
 _RESTARTS = 5
 # A restart is kept only if it lowers the objective (log J) by more than this.
 _RESTART_GAIN = 1e-12
@@ -164,9 +164,16 @@ def _raise_margin(loop: MarginLoop, u0: np.ndarray, to_theta: Any, width: np.nda
     return best[1], int(res.nit)
 
 
-def _slsqp_restarted(objective: Callable[[np.ndarray], tuple[float, np.ndarray]], u0: np.ndarray,
-                     con: dict[str, Any], maxiter: int) -> tuple[Any, int]:
-    """SLSQP from ``u0``, restarted from its own result while that lowers the objective.
+def _slsqp(objective: Callable[[np.ndarray], tuple[float, np.ndarray]], u0: np.ndarray, con: dict[str, Any],
+           maxiter: int) -> Any:
+    """One SLSQP solve of the current round from ``u0``."""
+    return scipy.optimize.minimize(objective, u0, jac=True, method="SLSQP", constraints=[con],
+                                   options={"maxiter": maxiter, "ftol": 1e-10})
+
+
+def _polished(objective: Callable[[np.ndarray], tuple[float, np.ndarray]], res: Any, con: dict[str, Any],
+              maxiter: int) -> tuple[Any, int]:
+    """SLSQP restarted from its own result ``res`` while that lowers the objective.
 
     SLSQP's quasi-Newton model of the Lagrangian can stall short of the local optimum: it stops at
     its iteration limit, or reports convergence with the cost 4e-4 to 8e-4 above the optimum (Doyle's
@@ -174,19 +181,14 @@ def _slsqp_restarted(objective: Callable[[np.ndarray], tuple[float, np.ndarray]]
     so on the BLAS thread count. A restart begins from a fresh model at the same point; it is kept
     only if it lowers ``log J`` by more than `_RESTART_GAIN` without violating the constraints more
     than the result it replaces. On Doyle's example two restarts bring every seed to within 3e-11 of
-    the LQG cost. Returns the kept result and the iterations of every solve.
+    the LQG cost. Returns the kept result and the iterations of the restarts.
     """
-    def solve(u: np.ndarray) -> Any:
-        return scipy.optimize.minimize(objective, u, jac=True, method="SLSQP", constraints=[con],
-                                       options={"maxiter": maxiter, "ftol": 1e-10})
-
     def violation(u: np.ndarray) -> float:
         return float(max(0.0, -np.min(con["fun"](u))))
 
-    res = solve(u0)
-    iterations = int(res.nit)
+    iterations = 0
     for _ in range(_RESTARTS):
-        again = solve(res.x)
+        again = _slsqp(objective, res.x, con, maxiter)
         iterations += int(again.nit)
         if not (again.fun < res.fun - _RESTART_GAIN and violation(again.x) <= violation(res.x)):
             break
@@ -239,12 +241,20 @@ def solve_start(loop: MarginLoop, theta0: np.ndarray, centre: np.ndarray, width:
         record(u)
     for rounds in range(1, _ROUNDS + 1):
         con = _sensitivity_constraints(loop, to_theta, width, freqs, alpha_t * (1.0 + tighten))
-        res, nit = _slsqp_restarted(objective, u, con, maxiter)
-        iterations += nit
+        res = _slsqp(objective, u, con, maxiter)
+        iterations += int(res.nit)
         status, success = str(res.message), bool(res.success)
         u = res.x
         alpha, w_peak = record(u)
-        if alpha >= alpha_t or not math.isfinite(w_peak):
+        if alpha >= alpha_t:
+            # The target is met: polish this round's solution (record keeps it only if it still meets it).
+            res, nit = _polished(objective, res, con, maxiter)
+            iterations += nit
+            if res.x is not u:
+                status, success = str(res.message), bool(res.success)
+                record(res.x)
+            break
+        if not math.isfinite(w_peak):
             break
         deficit = 1.0 - alpha / alpha_t
         if deficit < _TIGHTEN_MAX:
