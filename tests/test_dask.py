@@ -94,7 +94,7 @@ def client(cluster):
     with distributed.Client(cluster.scheduler_address, timeout="30s") as c:
         yield c
         # A killed worker is back (the Nanny restarts it) for the next test. The bound is liveness only:
-        # a restart re-imports numpy, scipy and the plugins, which takes minutes on a loaded 2-core machine.
+        # a restart re-imports numpy, scipy and the plugins, which can take minutes on a loaded machine with 2 cores.
         c.wait_for_workers(2, timeout=_RESTART_S)
 
 
