@@ -136,7 +136,7 @@ _COMPLEIB_SMALL = (SuiteEntry(problems=compleib.small_names(), seeds=(0,)),)
 _COMPLEIB = (SuiteEntry(problems=tuple(n for n in compleib.NAMES if n not in compleib.NOT_POSED), seeds=(0,)),)
 
 # Measured: `python -m bench run` from a fresh environment (README, "Install and run").
-_QUICK_COST = "2 min wall with --jobs 2"
+_QUICK_COST = "1 min 46 s wall with --jobs 2, the first run of a fresh environment"
 
 # The quick suite's budgets: every method on every problem, at a fraction of the default work (the
 # default budgets are the other suites' and a plain `--problems/--methods` run's).
