@@ -36,7 +36,8 @@ Algorithm (what was measured to work; see docs/baselines.md)
    (SLSQP in epigraph form, stopped once 5% above target). The round that meets the target is
    polished: SLSQP restarted from its own result (at most 5 times) while that lowers the cost, since
    a single solve can stop 4e-4 to 8e-4 above the optimum depending on rounding (Doyle at target
-   1.0005, whose optimum is the LQG cost); with the restarts every seed tried ends within 3e-11 of it.
+   1.0005, whose optimum is the LQG cost); with the restarts seeds 0-7 (one start each) end within
+   2.6e-8 of it, seven of them within 4e-11.
    ``alpha_c = alpha_t (1 + 1e-6)`` so that SLSQP's own constraint tolerance cannot leave the exact
    margin below target. Constraint gradients are exact:
    ``dS = dUx X + Y dBd + Y dAcl X`` with ``X = (zI - Acl)^-1 Bd``, ``Y = Ux (zI - Acl)^-1``; the

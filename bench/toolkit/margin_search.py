@@ -180,8 +180,9 @@ def _polished(objective: Callable[[np.ndarray], tuple[float, np.ndarray]], res: 
     example at target 1.0005, whose optimum is the LQG cost), and where it stops depends on rounding,
     so on the BLAS thread count. A restart begins from a fresh model at the same point; it is kept
     only if it lowers ``log J`` by more than `_RESTART_GAIN` without violating the constraints more
-    than the result it replaces. On Doyle's example two restarts bring every seed to within 3e-11 of
-    the LQG cost. Returns the kept result and the iterations of the restarts.
+    than the result it replaces. On Doyle's example at target 1.0005 seeds 0-7 (one start each) end
+    within 2.6e-8 of the LQG cost, seven of them within 4e-11. Returns the kept result and the
+    iterations of the restarts.
     """
     def violation(u: np.ndarray) -> float:
         return float(max(0.0, -np.min(con["fun"](u))))
