@@ -300,7 +300,7 @@ def _filters(args: argparse.Namespace, store: Store) -> dict[str, Any]:
             raise InvalidDataError("--methods", f"{name!r} names {len(found)} stored method ids ({', '.join(found)}); "
                                                 f"give more of the parameters")
         if not found:
-            same = sorted(i for i in stored["method_id"] if runner.split_method_id(i)[0] == name.partition("[")[0])
+            same = sorted(mid for mid in stored["method_id"] if runner.split_method_id(mid)[0] == name.partition("[")[0])
             raise UnknownNameError("method (--methods)", name, same or known)
         method_names[i] = found[0]
     statuses = runner.parse_names(getattr(args, "status", None))
