@@ -46,7 +46,7 @@ from bench import doc_tables
 from bench.harness import runner, submit, suites
 from bench.harness.executors import EXECUTORS, make_executor
 from bench.harness.progress import Progress
-from bench.harness.rescore import rescore
+from bench.harness.rescore import LISTED_CHANGE, rescore
 from bench.harness.store import DEFAULT_PATH, STATUSES, Store
 from bench.kernel.errors import InvalidDataError, LqgBenchError, UnknownNameError
 from bench.kernel.scoring import SCORER_VERSION
@@ -377,6 +377,10 @@ def cmd_rescore(args: argparse.Namespace, argv: Sequence[str]) -> int:
     changed = ", ".join(f"{name} {n}" for name, n in result.changed.most_common()) or "none"
     print(f"rescored {result.rescored} rows with scorer version {SCORER_VERSION} in {args.db}: "
           f"{result.rows_changed} changed (per column: {changed})", file=sys.stderr)
+    if result.moved:
+        print(f"{len(result.moved)} rows whose verdict or a margin moved (beyond {LISTED_CHANGE:g} relative):")
+        for change in result.moved:
+            print(f"  {change.describe()}")
     for reason, n in sorted(result.skipped.items()):
         print(f"  not rescored: {n} rows, {reason}", file=sys.stderr)
     if result.relabelled:

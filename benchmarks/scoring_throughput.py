@@ -12,6 +12,12 @@ Cases, by closed-loop order ``n``:
 - ``--problems NAMES``: named problems (e.g. the COMPleib plants with several inputs, where the
   multiloop disk margin is computed), their LQG controller and 1% perturbations of its gains as for
   the spring chain; no baseline (python-control has no exact multiloop margin to compare with).
+- ``--ltr NAMES`` (default ``BDT2,ISS1``): the multiloop rows, each named plant's ``ltr`` controller
+  (default parameters; BDT2: closed-loop order 164 with 4 inputs, ISS1: 540 with 3 inputs), timed
+  cold once. Their baseline is the multiloop margin computed by hand, slycot's ``ab13md`` (the
+  D-scaled upper bound of mu) on a 1000-point grid of ``S_i - I/2``, skipped without slycot; the
+  line reports its ``alpha`` against the certified ``alpha_multiloop_low`` (the grid's can only be
+  larger, up to the optimiser's accuracy at each point) and the bracket ``alpha_multiloop_gap``.
 
 The baseline is what one would write by hand per controller with python-control and scipy:
 ``control.feedback`` and its poles for stability, ``scipy.linalg.solve_discrete_lyapunov`` for the
@@ -21,8 +27,8 @@ exactly. Both run in this process on the same controllers; the script prints the
 cost difference and ``(grid alpha - exact alpha) / exact alpha``, and whether the exact ``alpha``
 is never above the gridded one.
 
-Run: ``python benchmarks/scoring_throughput.py [--orders 4,7,20,100,500,1000] [--problems NAMES] [--count N]
-[--baseline-max-order N] [--json]``
+Run: ``python benchmarks/scoring_throughput.py [--orders 4,7,20,100,500,1000] [--problems NAMES] [--ltr NAMES]
+[--count N] [--baseline-max-order N] [--json]``
 """
 
 from __future__ import annotations
@@ -39,12 +45,14 @@ import numpy as np
 import scipy.linalg
 
 import bench
+import methods
 import problems
 from bench.kernel.lqg_solution import lqg_solution
-from bench.kernel.scoring import closed_loop
+from bench.kernel.scoring import closed_loop, input_sensitivity
 from problems.spring_chain import spring_chain
 
 DEFAULT_ORDERS = (4, 7, 20, 100, 500, 1000)
+DEFAULT_LTR = ("BDT2", "ISS1")
 
 
 @dataclass
@@ -73,6 +81,7 @@ class Row:
     max_cost_rel_diff: float | None
     max_alpha_rel_diff: float | None
     alpha_never_above_grid: bool | None
+    alpha_multiloop_gap: float | None = None
 
 
 def default_count(n_cl: int) -> int:
@@ -204,6 +213,54 @@ def measure(n_cl: int, case: Case, with_baseline: bool) -> Row:
     return row
 
 
+def ltr_case(name: str) -> Case:
+    """A named plant's ``ltr`` controller (default parameters): one multiloop loop."""
+    t0 = time.perf_counter()
+    p = problems.get(name)
+    t1 = time.perf_counter()
+    method = methods.get("ltr")
+    params = {k: v.default for k, v in method.params().items()}
+    K = method.synthesize(p, params, 0).controller
+    t2 = time.perf_counter()
+    return Case(f"{name} ltr, {p.n_inputs} inputs", p, [K], t1 - t0, t2 - t1)
+
+
+def gridded_multiloop_alpha(p: problems.Problem, K: bench.Controller, points: int = 1000) -> float | None:
+    """The multiloop margin by hand: slycot's ``ab13md`` (D-scaled bound of mu) on a frequency grid of
+    ``S_i - I/2`` from dense solves; ``None`` without slycot."""
+    try:
+        import slycot
+    except ImportError:
+        return None
+    A, B, C, D = input_sensitivity(closed_loop(p, K))
+    n, m = A.shape[0], D.shape[0]
+    worst = 0.0
+    for theta in np.linspace(0.0, np.pi, points):
+        G = C @ np.linalg.solve(np.exp(1j * theta) * np.eye(n) - A, B) + D - 0.5 * np.eye(m)
+        bound = slycot.ab13md(np.asfortranarray(G), np.ones(m, dtype=int), 2 * np.ones(m, dtype=int))[0]
+        worst = max(worst, float(bound))
+    return 1.0 / worst
+
+
+def measure_multiloop(case: Case) -> Row:
+    """Time `bench.score` cold on one multiloop loop, and the gridded ``ab13md`` baseline."""
+    p, K = case.problem, case.controllers[0]
+    t0 = time.perf_counter()
+    s = bench.score(p, K)
+    score_s = time.perf_counter() - t0
+    n_cl = p.n_states + K.order
+    row = Row(n_cl, case.label, 1, case.problem_s, case.lqg_s, score_s, None, None, None, None, None,
+              getattr(s, "alpha_multiloop_gap", None))
+    t0 = time.perf_counter()
+    grid = gridded_multiloop_alpha(p, K)
+    if grid is not None:
+        row.baseline_s = time.perf_counter() - t0
+        row.ratio = row.baseline_s / score_s
+        row.max_alpha_rel_diff = (grid - s.alpha_multiloop_low) / s.alpha_multiloop_low
+        row.alpha_never_above_grid = s.alpha_multiloop_low <= grid * (1 + 1e-6)
+    return row
+
+
 def _fmt(x: Any, spec: str) -> str:
     return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
@@ -215,8 +272,9 @@ def print_row(row: Row, baseline_max: int) -> None:
             f"{_fmt(row.max_alpha_rel_diff, '.1e')} | exact alpha <= grid alpha: {row.alpha_never_above_grid}"
             if row.baseline_s is not None else "baseline skipped" + (
                 f" (order above --baseline-max-order {baseline_max})" if row.n_cl > baseline_max else ""))
+    gap = f" | multiloop bracket {row.alpha_multiloop_gap:.2g}" if row.alpha_multiloop_gap is not None else ""
     print(f"n_cl={row.n_cl:5d} {row.case} ({row.controllers} controllers; problem {row.problem_s:.2f} s, "
-          f"LQG {row.lqg_s:.2f} s): bench.score {row.score_s:.3g} s/controller | {base}", flush=True)
+          f"design {row.lqg_s:.2f} s): bench.score {row.score_s:.3g} s/controller | {base}{gap}", flush=True)
 
 
 def _orders(text: str) -> list[int]:
@@ -234,6 +292,9 @@ def main() -> None:
                              "(spring chain); default " + ",".join(map(str, DEFAULT_ORDERS)))
     parser.add_argument("--problems", default="",
                         help="comma-separated problem names timed after the orders (LQG and perturbed copies)")
+    parser.add_argument("--ltr", default=",".join(DEFAULT_LTR),
+                        help="comma-separated problems whose ltr controller is timed (multiloop rows; default "
+                             + ",".join(DEFAULT_LTR) + "; empty: none)")
     parser.add_argument("--count", type=int, default=None,
                         help="controllers per order (default: 200 for small loops, 2000/n, at least 2)")
     parser.add_argument("--baseline-max-order", type=int, default=1000,
@@ -251,6 +312,11 @@ def main() -> None:
     for name in (x for x in args.problems.split(",") if x.strip()):
         case = named_case(name.strip(), args.count or 20, rng)
         row = measure(case.problem.n_states + case.controllers[0].order, case, False)
+        rows.append(row)
+        if not args.json:
+            print_row(row, args.baseline_max_order)
+    for name in (x for x in args.ltr.split(",") if x.strip()):
+        row = measure_multiloop(ltr_case(name.strip()))
         rows.append(row)
         if not args.json:
             print_row(row, args.baseline_max_order)

@@ -11,7 +11,9 @@ solves (not the kernel's Schur machinery) and computes ``mu`` by brute force:
   and an independent D-scaled upper bound at the reported worst frequency.
 """
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,7 +32,8 @@ from bench.kernel.margins import (
     multiloop_margin,
 )
 from bench.kernel.mu import mu_lower, mu_upper
-from bench.kernel.scoring import input_sensitivity
+from bench.kernel.scoring import closed_loop, input_sensitivity, score
+from multiloop_reference import reference_sup_mu, unstructured_alpha
 
 # The reference's own accuracy: Brent in frequency and phase to 1e-10 leaves ~1e-12 relative in the
 # peak value (quadratic); the margin is within MULTILOOP_TOL of its level, so the two agree to far
@@ -280,3 +283,42 @@ def test_mu_bounds_on_matrices():
     M = np.diag([0.3, -2.0j, 1.0])[None]
     assert mu_upper(M, accurate=True)[0][0] == pytest.approx(2.0, rel=1e-9)
     assert math.isclose(mu_lower(M[0])[0], 2.0, rel_tol=1e-12)
+
+
+def test_dis1_youla_frontier_controller_meets_its_target():
+    """A youla-frontier controller on DIS1 (order 24, four inputs) at twice the LQG margin: its target
+    m_d >= 14.825 holds by slycot's ab13dd (unstructured 1.74748, so m_d 14.84), yet the scorer once
+    certified 1.72608 (m_d 13.61) and failed the cell. The branch and bound ran out of level tests
+    on the flat ridge beside the peak (depth first) and certified the untested band below it with
+    the peak's scaling, 1.3% above the identity's level there."""
+    pytest.importorskip("slycot")
+    data = json.loads((Path(__file__).parent / "data" / "dis1_youla_frontier.json").read_text())
+    p = problems.get(data["problem"])
+    K = Controller.from_dict(data["controller"])
+    s = score(p, K)
+    A, B, C, D = input_sensitivity(closed_loop(p, K))
+    unstructured, _ = unstructured_alpha(A, B, C, D, tol=1e-12)
+    assert s.stable and s.m_d >= data["m_d_target"]
+    assert s.alpha_multiloop_low >= unstructured * (1 - 1e-12)
+    # slycot's D-scaled bound (ab13md on a grid refined at its peak) is an upper bound on mu at each
+    # frequency: 1 / its sup can only be at or below the true margin, and the certificate's D-scaled
+    # level is within ab13md's accuracy (~1e-6) of it.
+    reference = reference_sup_mu(A, B, C, D, points=1000)
+    assert s.alpha_multiloop_low == pytest.approx(reference.alpha, rel=1e-5)
+    # Four channels: mu is below its D-scaled bound here (the best destabilising perturbation found,
+    # 1.74847, is 2.1e-4 larger), and the row says so instead of claiming a closed bracket.
+    assert s.alpha_multiloop_low <= s.alpha_multiloop_high <= 1.7485
+    assert s.alpha_multiloop_gap == pytest.approx(s.alpha_multiloop_high / s.alpha_multiloop_low - 1)
+    assert s.alpha_multiloop_gap > 1e-6 and "four or more channels" in s.alpha_multiloop_gap_reason
+
+
+def test_open_bands_never_end_below_the_unstructured_margin(loops_2x2, loops_3x3):
+    """A branch and bound stopped after one level test certifies what is left with band norms under the
+    better of each band's scaling and the identity, floored by the identity on the whole axis."""
+    for S in loops_2x2[:6] + loops_3x3[:4]:
+        A, B, C, D = S
+        sys = schur_system(SchurForm(A, 1.0), B, C, D)
+        capped = multiloop_margin(sys, max_tests=1)
+        unstructured = 1.0 / hinf_norm_of(sys.with_feedthrough(D - 0.5 * np.eye(D.shape[0])), tol=1e-13).value
+        assert capped.alpha_low >= unstructured * (1 - 1e-12)
+        assert capped.alpha_low <= capped.alpha_high

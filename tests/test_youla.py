@@ -151,6 +151,14 @@ def test_several_inputs_are_constrained_through_the_unstructured_norm():
     assert syn.info["cost_ratio_model"] == pytest.approx(s.cost_ratio, rel=1e-9)
 
 
+@pytest.mark.slow  # 10-20 s; tests/test_multiloop_margin.py scores the same controller, stored, in CI
+def test_on_dis1_at_twice_the_lqg_margin_the_cell_is_ok():
+    P = problems.get("DIS1")
+    syn = METHOD.synthesize(P, _params(m_d_factor=2, n_basis=4), 0)  # raises if the scorer disagrees
+    s = bench.score(P, syn.controller)
+    assert s.stable and s.m_d >= syn.info["m_d_target"] * (1 - 1e-9)
+
+
 def test_bad_settings_name_the_field():
     with pytest.raises(InvalidDataError, match="poles"):
         METHOD.synthesize(problems.get("doyle"), _params(poles=(1.2,)), 0)

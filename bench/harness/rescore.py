@@ -35,9 +35,65 @@ from bench.kernel.scoring import Scores
 
 #: Rows written back per transaction.
 CHUNK = 100
+#: The verdict and margin columns whose changes `rescore` lists row by row.
+WATCHED_FIELDS: tuple[str, ...] = ("status", "stable", "stability_certified", "cost", "alpha", "m_d",
+                                   "alpha_multiloop_low", "alpha_multiloop_high", "alpha_loop", "gain_margin_low",
+                                   "gain_margin_high", "phase_margin_deg")
+#: A watched number is listed as changed when it moves by more than this, relative (rounding moves
+#: the exact scores by ~1e-15; the SISO disk margin is certified to 2e-10).
+LISTED_CHANGE = 1e-10
 #: The stored columns a rescore may change (besides ``score_time`` and ``scorer_version``).
 SCORE_FIELDS: tuple[str, ...] = tuple(f for f in Scores.__dataclass_fields__ if f != "extra") + (
     "extra", "status", "error", "lqg_cost", "lqg_m_d", "problem_order", *SUPPORT_COLUMNS)
+
+
+@dataclass(frozen=True)
+class RowChange:
+    """One rescored row whose verdict or a margin moved: ``(column, old, new)`` for each change."""
+
+    problem: str
+    method_id: str
+    seed: int
+    changes: tuple[tuple[str, Any, Any], ...]
+
+    def describe(self) -> str:
+        """One line: the cell, then each change as ``column old -> new``."""
+        parts = [f"{name} {_short(old)} -> {_short(new)}" for name, old, new in self.changes]
+        return f"{self.problem} {self.method_id} seed={self.seed}: " + "; ".join(parts)
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.10g}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_short(v) for v in value) + "]"
+    return str(value)
+
+
+def _moved(old: Any, new: Any) -> bool:
+    """A watched value changed: beyond `LISTED_CHANGE` relative for numbers, at all otherwise. A column
+    the row did not have yet (stored before it existed) is filled, not changed."""
+    if _missing(old):
+        return False
+    if isinstance(old, bool) or isinstance(new, bool) or not isinstance(old, (int, float, list, tuple)):
+        return not _same(old, new)
+    if isinstance(old, (list, tuple)) or isinstance(new, (list, tuple)):
+        return (not isinstance(old, (list, tuple)) or not isinstance(new, (list, tuple)) or len(old) != len(new)
+                or any(_moved(a, b) for a, b in zip(old, new)))
+    if not isinstance(new, (int, float)) or _missing(new):
+        return True
+    if math.isinf(old) or math.isinf(new):
+        return old != new
+    return abs(new - old) > LISTED_CHANGE * max(abs(old), abs(new))
+
+
+def row_change(old: Mapping[str, Any], new: Mapping[str, Any]) -> RowChange | None:
+    """The watched columns (`WATCHED_FIELDS`) that moved between a stored row and its rescored row."""
+    changes = tuple((k, old.get(k), new.get(k)) for k in WATCHED_FIELDS
+                    if k in old and _moved(old.get(k), new.get(k)))
+    if not changes:
+        return None
+    return RowChange(str(new.get("problem")), str(new.get("method_id")), int(new.get("seed") or 0), changes)
 
 
 @dataclass
@@ -59,6 +115,8 @@ class RescoreResult:
         were brought up to the current scorer.
     relabelled : int
         Rows (rescored or not) whose ``method_id`` was brought up to date.
+    moved : list of RowChange
+        Rescored rows whose verdict or a margin moved (`row_change`), in store order.
     """
 
     rescored: int = 0
@@ -67,6 +125,7 @@ class RescoreResult:
     changed: Counter = field(default_factory=Counter)
     rows_changed: int = 0
     skipped: Counter = field(default_factory=Counter)
+    moved: list[RowChange] = field(default_factory=list)
 
 
 def _missing(value: Any) -> bool:
@@ -165,6 +224,9 @@ def rescore(store: Store, *, problems: Iterable[str] | None = None, methods: Ite
         diff = [k for k in SCORE_FIELDS if not _same(row.get(k), new.get(k))]
         result.changed.update(diff)
         result.rows_changed += bool(diff)
+        change = row_change(row, new)
+        if change is not None:
+            result.moved.append(change)
         result.rescored += 1
         pending.append(new)
         if on_row is not None:

@@ -647,8 +647,15 @@ def score_columns(problem: Any, controller: Controller, support_levels: Any = No
         out.update(status="ok", error=None)
     else:
         rho = scores.spectral_radius
-        out.update(status="failed", error=f"closed loop unstable: spectral radius {rho:.6g} >= 1"
-                   if math.isfinite(rho) else "closed loop unstable: spectral radius not finite")
+        how = ("certified by the Stein equation's inertia" if scores.stability_certified
+               else "not certified: the Stein equation proves neither verdict")
+        if not math.isfinite(rho):
+            error = "closed loop unstable: spectral radius not finite"
+        elif rho >= 1.0:
+            error = f"closed loop unstable: spectral radius {rho:.6g} >= 1 ({how})"
+        else:  # the eigenvalues' rounding hides what the certificate proves
+            error = f"closed loop unstable ({how}), although the computed spectral radius is {rho:.6g}"
+        out.update(status="failed", error=error)
     return out
 
 

@@ -100,7 +100,7 @@ def _score_columns() -> list[tuple[str, str]]:
     cols = []
     for f in dataclasses.fields(Scores):
         t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
-        kind = "bool" if t == "bool" else "real" if t in ("float", "int") else "json"
+        kind = {"bool": "bool", "float": "real", "int": "int", "str": "text"}.get(t, "json")
         cols.append((f.name, kind))
     return cols
 

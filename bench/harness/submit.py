@@ -86,6 +86,7 @@ SIMULATION_DEFAULTS: dict[str, Any] = {"episodes": 32, "steps": 4000, "burn_in":
 _NO_DISK = {"alpha": math.nan, "m_d": math.nan, "disk_gain_low": math.nan, "disk_gain_high": math.nan,
             "disk_phase_margin_deg": math.nan, "alpha_loop": [], "disk_margin_freq": math.nan,
             "alpha_multiloop_low": math.nan, "alpha_multiloop_high": math.nan,
+            "alpha_multiloop_gap": math.nan,
             "phase_margin_deg": math.nan, "phase_margin_freq": math.nan, "gain_margin_low_freq": math.nan,
             "gain_margin_high_freq": math.nan}
 _NO_MARGINS = {**_NO_DISK, "gain_margin_low": math.nan, "gain_margin_high": math.nan}

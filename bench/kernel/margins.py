@@ -24,6 +24,7 @@ Tolerances, one constant each:
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,6 +52,12 @@ DISK_MARGIN_TOL = 2.0 * HINF_TOL
 #: Relative tolerance of the multiloop branch and bound: ``alpha_low = 1 / ((1 + MULTILOOP_TOL) mu_best)``
 #: with ``mu_best`` the largest per-frequency D-scaled bound found, certified on the whole axis.
 MULTILOOP_TOL = 1e-7
+#: The multiloop bracket counts as closed when ``alpha_high / alpha_low - 1 <= BRACKET_TOL``; a wider one
+#: carries its reason (`MultiloopDiskMargin.gap_reason`).
+BRACKET_TOL = 1e-6
+#: Tolerance of the identity-scaling (unstructured) norm that floors the multiloop certificate: the
+#: Bruinsma-Steinbuch iteration is quadratic, so this costs about one more level test than `HINF_TOL`.
+IDENTITY_TOL = 1e-13
 #: A candidate phase crossover is accepted where ``|Im L| <= PHASE_CROSSING_TOL max(1, |L|)``.
 PHASE_CROSSING_TOL = 1e-6
 #: A candidate gain crossover is accepted where ``| |L| - 1 | < GAIN_CROSSING_TOL``.
@@ -63,9 +70,13 @@ _REFINE_FRACTION = 0.97
 _LOWER_BOUND_PEAKS = 3
 # Relative frequency overlap of neighbouring bands of the certificate (see `_MuSearch.certify`).
 _OVERLAP = 1e-6
-# Hamiltonian level tests of the branch and bound: this many plus this many per channel.
+# Hamiltonian level tests of the branch and bound: this many plus this many per channel, times
+# _CHEAP_TESTS_FACTOR below closed-loop order _CHEAP_ORDER, where one test (an eigenvalue problem of
+# order 2n) takes milliseconds.
 _MAX_TESTS_BASE = 40
 _MAX_TESTS_PER_CHANNEL = 10
+_CHEAP_ORDER = 100
+_CHEAP_TESTS_FACTOR = 4
 
 
 @dataclass(frozen=True)
@@ -199,6 +210,8 @@ class MultiloopDiskMargin:
     perturbation : tuple of complex
         The destabilising ``Delta = diag(perturbation)`` at ``frequency_high``: ``I - M Delta`` is
         singular there for ``M = S + (sigma-1)/2 I``, and every ``|Delta_i| = alpha_high``.
+    gap_reason : str
+        Empty when the bracket closed (`gap` <= `BRACKET_TOL`); otherwise why it did not.
 
     The disk quantities (`m_d`, `gain_range`, `phase_margin_deg`) are those of ``alpha_low``, the
     guaranteed one; `alpha` is ``alpha_low``.
@@ -211,6 +224,14 @@ class MultiloopDiskMargin:
     frequency_high: float = float("nan")
     bands: tuple[ScalingBand, ...] = ()
     perturbation: tuple[complex, ...] = ()
+    gap_reason: str = ""
+
+    @property
+    def gap(self) -> float:
+        """Relative width of the bracket, ``alpha_high / alpha_low - 1`` (0 for a closed one-input margin)."""
+        if not self.alpha_low > 0:
+            return math.inf if self.alpha_high > 0 else 0.0
+        return self.alpha_high / self.alpha_low - 1.0
 
     @property
     def alpha(self) -> float:
@@ -288,13 +309,18 @@ def multiloop_margin(S: SchurSystem, skew: float = 0.0, *, tol: float | None = N
     """`multiloop_disk_margin` of a sensitivity held as a `SchurSystem` (every scaling shares its Schur form).
 
     ``tol`` (default `MULTILOOP_TOL`) is the branch and bound's relative tolerance; ``max_tests``
-    (default ``_MAX_TESTS_BASE + _MAX_TESTS_PER_CHANNEL m``) caps its Hamiltonian level tests, after
-    which each band still open is certified by its exact band-limited norm
-    (`bench.kernel.lti.band_hinf_norm`) instead, so the result stays certified, only less tight.
+    (default ``_MAX_TESTS_BASE + _MAX_TESTS_PER_CHANNEL m``, four times that below closed-loop order
+    ``_CHEAP_ORDER``) caps its Hamiltonian level tests, after which each band still open is certified
+    by its exact band-limited norm (`bench.kernel.lti.band_hinf_norm`) under the better of its own
+    scaling and the identity instead, so the result stays certified, only less tight. The identity
+    scaling over the whole axis (the unstructured norm, to `IDENTITY_TOL`) is always admissible:
+    ``alpha_low`` is never below ``1 / ((1 + 2 IDENTITY_TOL) ||S + (sigma-1)/2 I||_inf)``.
     """
     m = S.D.shape[0]
     tol = MULTILOOP_TOL if tol is None else tol
-    max_tests = _MAX_TESTS_BASE + _MAX_TESTS_PER_CHANNEL * m if max_tests is None else max_tests
+    if max_tests is None:
+        max_tests = _MAX_TESTS_BASE + _MAX_TESTS_PER_CHANNEL * m
+        max_tests *= _CHEAP_TESTS_FACTOR if S.form.order < _CHEAP_ORDER else 1
     M = S.with_feedthrough(S.D + 0.5 * (skew - 1.0) * np.eye(m))
     if m == 1:
         one = sensitivity_margin(S, skew)
@@ -302,13 +328,31 @@ def multiloop_margin(S: SchurSystem, skew: float = 0.0, *, tol: float | None = N
         return MultiloopDiskMargin(one.alpha, one.alpha, skew, one.frequency, one.frequency,
                                    (ScalingBand(0.0, _top(S), (1.0,)),), (complex(1.0 / G) if G else 0j,))
     search = _MuSearch(M)
-    gamma, bands = search.certify(tol, max_tests)
+    gamma, bands, open_bands = search.certify(tol, max_tests)
     w_top, lb, delta = search.lower_bound()
     top = _top(S)
     out = tuple(ScalingBand(to_rad_s(S.form, lo), to_rad_s(S.form, hi) if np.isfinite(hi) else top,
                             tuple(float(x) for x in np.exp(L))) for lo, hi, L in sorted(bands, key=lambda b: b[0]))
-    return MultiloopDiskMargin(_inverse(gamma), _inverse(lb), skew, to_rad_s(S.form, search.w_best),
-                               to_rad_s(S.form, w_top), out, tuple(complex(x) for x in delta))
+    alpha_low, alpha_high = _inverse(gamma), _inverse(lb)
+    reason = ""
+    if alpha_high > alpha_low * (1.0 + BRACKET_TOL):
+        reason = _gap_reason(m, gamma, search.best, lb, open_bands, max_tests)
+    return MultiloopDiskMargin(alpha_low, alpha_high, skew, to_rad_s(S.form, search.w_best),
+                               to_rad_s(S.form, w_top), out, tuple(complex(x) for x in delta), reason)
+
+
+def _gap_reason(m: int, gamma: float, best: float, lower: float, open_bands: int, max_tests: int) -> str:
+    """Why the bracket ``[1/gamma, 1/lower]`` is wider than `BRACKET_TOL` (``best``: the largest
+    per-frequency D-scaled bound found)."""
+    parts = []
+    if open_bands:
+        parts.append(f"the branch and bound used its {max_tests} level tests: {open_bands} bands certified by "
+                     f"their band norms, level {gamma / best - 1:.2g} above the best D-scaled bound")
+    if best > lower * (1.0 + BRACKET_TOL / 2):
+        kind = ("with four or more channels the D-scaled bound can exceed mu" if m >= 4
+                else "the lower-bound search stopped below it")
+        parts.append(f"the largest lower bound of mu found is {best / lower - 1:.2g} below the D-scaled bound ({kind})")
+    return "; ".join(parts) or f"bracket {gamma / lower - 1:.2g} wide"
 
 
 def _inverse(x: float) -> float:
@@ -330,6 +374,8 @@ class _MuSearch:
         G = M.response(w)
         ub, L = mu_upper(G)
         self.w, self.ub, self.L = w, ub, L
+        self.grid_sigma = float(np.max(np.linalg.svd(G, compute_uv=False)[:, 0]))
+        self._identity: float | None = None
         self.peaks: list[tuple[float, float, np.ndarray]] = []  # (w, ub, L) of refined maxima
         top = _local_maxima(ub)
         # Lower peaks cannot set the level; one the grid underrates is found by the branch and bound
@@ -385,20 +431,37 @@ class _MuSearch:
             w0, ub, L = peak
         return w0, L
 
-    def certify(self, tol: float, max_tests: int) -> tuple[float, list[tuple[float, float, np.ndarray]]]:
-        """Branch and bound over bands of constant scaling; returns the certified level and the bands."""
-        queue: list[tuple[float, float, np.ndarray]] = [(0.0, np.inf, self.L_best)]
+    def certify(self, tol: float, max_tests: int) -> tuple[float, list[tuple[float, float, np.ndarray]], int]:
+        """Branch and bound over bands of constant scaling, breadth first; returns the certified level,
+        the bands and how many of them were left open by the test budget.
+
+        The level is ``(1 + tol) best``. Where the identity can reach it (the grid's largest
+        ``sigma_max`` is at or below it) the unstructured norm is tried first: one scaling for the whole
+        axis. When the budget runs out, each open band is certified at its exact band norm under the
+        better of its scaling and the identity, and the result is floored at the unstructured norm.
+        """
+        level = self.best * (1.0 + tol)
+        identity = np.zeros(self.M.D.shape[0])
+        if self.grid_sigma <= level and self.identity_level() <= level:
+            return self.identity_level(), [(0.0, np.inf, identity)], 0
+        queue = deque([(0.0, np.inf, self.L_best)])
         bands: list[tuple[float, float, np.ndarray]] = []
-        tests, extra = 0, 0.0
+        tests, extra, open_bands = 0, 0.0, 0
         while queue:
-            lo, hi, L = queue.pop()
+            lo, hi, L = queue.popleft()
             scaled = self.M.scaled(np.exp(L))
             if tests >= max_tests:
-                extra = max(extra, band_hinf_norm(scaled, lo, hi).value * (1.0 + 2.0 * HINF_TOL))
+                own = band_hinf_norm(scaled, lo, hi).value
+                plain = band_hinf_norm(self.M, lo, hi).value if own > level else np.inf
+                if plain < own:
+                    own, L = plain, identity
+                extra = max(extra, own * (1.0 + 2.0 * HINF_TOL))
                 bands.append((lo, hi, L))
+                open_bands += 1
                 continue
             tests += 1
-            above = bands_above(scaled, self.best * (1.0 + tol), lo, hi)
+            level = self.best * (1.0 + tol)
+            above = bands_above(scaled, level, lo, hi)
             # A crossing frequency is exact only to rounding, so the passing pieces stop _OVERLAP short of
             # it and the failing intervals, each given a new scaling, reach 2 _OVERLAP beyond it: the
             # bands overlap where the old scaling is still clearly below the level.
@@ -411,7 +474,16 @@ class _MuSearch:
             for a, b, w_test, _ in above:
                 _, L_new = self.critical(a, b, w_test)
                 queue.append((a * (1.0 - 2.0 * _OVERLAP), b * (1.0 + 2.0 * _OVERLAP), L_new))
-        return max(self.best * (1.0 + tol), extra), bands
+        gamma = max(self.best * (1.0 + tol), extra)
+        if extra > 0 and self.grid_sigma < gamma and self.identity_level() < gamma:
+            return self.identity_level(), [(0.0, np.inf, identity)], 0
+        return gamma, bands, open_bands
+
+    def identity_level(self) -> float:
+        """The certified unstructured level ``(1 + 2 IDENTITY_TOL) ||M||_inf`` (computed once)."""
+        if self._identity is None:
+            self._identity = hinf_norm_of(self.M, tol=IDENTITY_TOL).value * (1.0 + 2.0 * IDENTITY_TOL)
+        return self._identity
 
     def lower_bound(self) -> tuple[float, float, np.ndarray]:
         """``(w, mu_lower, Delta)``: the largest lower bound of ``mu`` at the refined peaks, and the

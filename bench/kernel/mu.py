@@ -56,7 +56,8 @@ def mu_upper(M: np.ndarray, logd: np.ndarray | None = None, *, accurate: bool = 
     Returns
     -------
     value : numpy.ndarray
-        ``sigma_max(D M D^-1)`` at the returned scaling, an upper bound on ``mu`` (K,).
+        ``sigma_max(D M D^-1)`` at the returned scaling, an upper bound on ``mu`` (K,), never above
+        ``sigma_max(M)`` (the identity is one of the scalings tried).
     logd : numpy.ndarray
         Log-scalings ``L`` (K, m) with ``L[:, 0] = 0``.
 
@@ -132,7 +133,10 @@ def _descend(M: np.ndarray, L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         step = np.where(better, 2.0 * step, 0.25 * step)
         if np.all(step < 1e-12):
             break
-    return f, L
+    # The identity is one admissible scaling: the bound is never above sigma_max(M).
+    plain = np.linalg.svd(M, compute_uv=False)[:, 0]
+    worse = plain < f
+    return np.where(worse, plain, f), np.where(worse[:, None], 0.0, L)
 
 
 def _bfgs(M: np.ndarray, L0: np.ndarray) -> tuple[np.ndarray, float]:
@@ -147,7 +151,7 @@ def _bfgs(M: np.ndarray, L0: np.ndarray) -> tuple[np.ndarray, float]:
 
     x0 = (L0 - L0[0])[1:]
     res = optimize.minimize(fun, x0, jac=True, method="BFGS", options={"gtol": 1e-10, "maxiter": 200})
-    candidates = [x0, np.clip(res.x, -_LOG_LIMIT, _LOG_LIMIT)]
+    candidates = [x0, np.clip(res.x, -_LOG_LIMIT, _LOG_LIMIT), np.zeros_like(x0)]
     values = [scaled_gain(M1, np.concatenate([[0.0], x])[None])[0] for x in candidates]
     k = int(np.argmin(values))
     return np.concatenate([[0.0], candidates[k]]), float(values[k])
@@ -191,7 +195,21 @@ def mu_lower(M: np.ndarray, logd: np.ndarray | None = None) -> tuple[float, np.n
     m = M.shape[0]
     if m == 1:
         return float(abs(M[0, 0])), np.ones(1, dtype=complex)
-    L = np.zeros(m) if logd is None else np.asarray(logd, dtype=float)
+    # The power iteration finds a local maximum of rho(Q M): it starts from the given scaling, the
+    # identity and the Osborne balancing, and the best phases found are polished.
+    starts = [np.zeros(m), _osborne(M[None])[0]]
+    if logd is not None:
+        starts.insert(0, np.asarray(logd, dtype=float))
+    theta = np.concatenate([_power_phases(M, L) for L in starts])
+    values = spectral_radius(np.exp(1j * theta)[:, :, None] * M[None])
+    best = theta[int(np.argmax(values))][1:]
+    best, value = _polish(M, best)
+    return value, np.exp(1j * np.concatenate([[0.0], best]))
+
+
+def _power_phases(M: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """Phases ``theta`` (rows, ``theta[:, 0] = 0``) of the candidates ``Q = diag(e^{j theta})`` met by the
+    power iteration started from the singular vectors of ``D M D^-1``, ``D = diag(e^L)``."""
     d = np.exp(L)
     Mt = d[:, None] * M / d[None, :]
     U, _, Vh = np.linalg.svd(Mt)
@@ -213,11 +231,7 @@ def mu_lower(M: np.ndarray, logd: np.ndarray | None = None) -> tuple[float, np.n
         w /= nw
         b = _phase(w) * np.abs(a)
         phases.append(np.angle(b) - np.angle(a))
-    theta = np.array([p - p[0] for p in phases])
-    values = spectral_radius(np.exp(1j * theta)[:, :, None] * M[None])
-    best = theta[int(np.argmax(values))][1:]
-    best, value = _polish(M, best)
-    return value, np.exp(1j * np.concatenate([[0.0], best]))
+    return np.array([p - p[0] for p in phases])
 
 
 def _phase(x: np.ndarray) -> np.ndarray:

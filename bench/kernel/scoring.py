@@ -1,6 +1,7 @@
 """The one scorer: every method's controller becomes numbers here and nowhere else.
 
-`score` checks closed-loop stability (spectral radius), computes the exact LQG cost from the
+`score` checks closed-loop stability (a Stein-equation certificate, `bench.kernel.stability`),
+computes the exact LQG cost from the
 closed-loop Lyapunov equation (seed appendix: ``J = tr(Q_cl X)``), the disk margins at the plant
 input (loop-at-a-time and, for several inputs, all channels at once) and the classical margins of
 each input loop. An unstable loop is a result (``stable=False``, cost ``inf``, margins 0), never an
@@ -29,11 +30,13 @@ from bench.kernel.margins import (
     multiloop_margin,
     sensitivity_margin,
 )
+from bench.kernel.minimal import minimal_order
 from bench.kernel.simulate import simulate_cost
+from bench.kernel.stability import certify_stability
 
 #: Version of the scores `score` computes, stored with every row (``scorer_version``). Raised whenever
 #: a stored score would come out differently; ``python -m bench rescore`` brings stored rows up to it.
-SCORER_VERSION = 2
+SCORER_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -43,9 +46,12 @@ class Scores:
     Attributes
     ----------
     stable : bool
-        Closed-loop spectral radius < 1.
+        The closed loop's verdict: proved stable by its Stein certificate, or, where no proof holds
+        (`stability_certified` False), spectral radius < 1.
     spectral_radius : float
-        Largest closed-loop eigenvalue modulus.
+        Largest eigenvalue modulus of the computed Schur form of the closed-loop matrix: exact for a
+        matrix within rounding of it, and for a ``k``-fold eigenvalue cluster within about
+        ``(1e-16)^(1/k)`` of the true value (`bench.kernel.stability.StabilityCertificate`).
     cost : float
         Exact average LQG cost ``lim 1/T E sum(x'Qx + 2x'Nu + u'Ru)``; ``inf`` if unstable.
     cost_ratio : float
@@ -69,6 +75,21 @@ class Scores:
         The all-channels-at-once disk margin bracketed: certified lower bound (``= alpha``) and the
         size of a destabilising diagonal perturbation found (`bench.kernel.margins.MultiloopDiskMargin`);
         both ``alpha`` for one input, 0 for an unstable loop, ``nan`` in rows stored before they existed.
+    alpha_multiloop_gap : float
+        Relative width ``alpha_multiloop_high / alpha_multiloop_low - 1`` of that bracket (0 for one input).
+    alpha_multiloop_gap_reason : str
+        Empty when the bracket closed to `bench.kernel.margins.BRACKET_TOL` (1e-6); otherwise why not.
+    stability_certified : bool
+        The verdict ``stable`` is proved (Lyapunov: ``P > 0``, ``P - A P A' > 0``) or its negation is
+        (inertia: ``P - A P A' > 0`` and ``P`` indefinite), with the rounding bounds of
+        `bench.kernel.stability`; False marks a verdict taken from ``spectral_radius`` alone.
+    spectral_radius_bound : float
+        Certified upper bound on the closed-loop spectral radius (stable, certified loops; else ``nan``).
+    stein_residual : float
+        ``||P - A P A' - I||_2`` of the computed Stein solution behind the certificate.
+    minimal_order : int
+        Order of a minimal realisation of the controller (`bench.kernel.minimal.minimal_order`):
+        the dimension of its controllable and observable part, ranks decided at the stated tolerance.
     cost_mc, cost_mc_halfwidth : float
         Monte Carlo cost estimate and its 95% half-width, when requested.
     """
@@ -86,12 +107,18 @@ class Scores:
     gain_margin_low: float
     gain_margin_high: float
     phase_margin_deg: float
+    stability_certified: bool
+    minimal_order: int
     gain_margin_low_freq: float = math.nan
     gain_margin_high_freq: float = math.nan
     phase_margin_freq: float = math.nan
     disk_margin_freq: float = math.nan
     alpha_multiloop_low: float = math.nan
     alpha_multiloop_high: float = math.nan
+    alpha_multiloop_gap: float = math.nan
+    alpha_multiloop_gap_reason: str = ""
+    spectral_radius_bound: float = math.nan
+    stein_residual: float = math.nan
     cost_mc: float = math.nan
     cost_mc_halfwidth: float = math.nan
     extra: dict[str, Any] = field(default_factory=dict)
@@ -186,20 +213,25 @@ def score(problem: "Problem", controller: Controller, *, monte_carlo: "MonteCarl
     cl = closed_loop(problem, controller)
     small = cl.Acl.shape[0] < blas_threads.SINGLE_THREAD_BELOW_ORDER
     with blas_threads.limited(1 if small else None):
-        return _score(problem, cl, monte_carlo)
+        order = minimal_order(controller.AK, controller.BK, controller.CK)
+        return _score(problem, cl, order, monte_carlo)
 
 
-def _score(problem: "Problem", cl: ClosedLoop, monte_carlo: "MonteCarlo | None") -> Scores:  # noqa: F821
-    # One Schur reduction of the closed loop serves the spectral radius, the Lyapunov equation and
-    # every frequency response and Hamiltonian below.
+def _score(problem: "Problem", cl: ClosedLoop, order: int,  # noqa: F821
+           monte_carlo: "MonteCarlo | None") -> Scores:  # noqa: F821
+    # One Schur reduction of the closed loop serves the stability certificate, the Lyapunov equation
+    # and every frequency response and Hamiltonian below.
     form = SchurForm(cl.Acl, problem.Ts)
+    cert = certify_stability(form)
     rho = form.spectral_radius
     m = problem.n_inputs
-    if not rho < 1.0:
+    facts = dict(stability_certified=cert.certified, spectral_radius_bound=cert.radius_bound,
+                 stein_residual=cert.residual, minimal_order=order)
+    if not cert.stable:
         return Scores(stable=False, spectral_radius=rho, cost=math.inf, cost_ratio=math.inf, alpha=0.0, m_d=1.0,
                       disk_gain_low=1.0, disk_gain_high=1.0, disk_phase_margin_deg=0.0, alpha_loop=(0.0,) * m,
                       gain_margin_low=1.0, gain_margin_high=1.0, phase_margin_deg=0.0,
-                      alpha_multiloop_low=0.0, alpha_multiloop_high=0.0)
+                      alpha_multiloop_low=0.0, alpha_multiloop_high=0.0, alpha_multiloop_gap=0.0, **facts)
     cost = _cost_of(cl, problem, form)
     _, B, C, D = input_sensitivity(cl)
     S = schur_system(form, B, C, D)
@@ -207,7 +239,8 @@ def _score(problem: "Problem", cl: ClosedLoop, monte_carlo: "MonteCarlo | None")
     loops: list[DiskMargin] = [sensitivity_margin(Si) for Si in channels]
     classical: list[ClassicalMargins] = [classical_margins(Si) for Si in channels]
     disk: DiskMargin | MultiloopDiskMargin = loops[0] if m == 1 else multiloop_margin(S)
-    high = disk.alpha_high if isinstance(disk, MultiloopDiskMargin) else disk.alpha
+    multiloop = isinstance(disk, MultiloopDiskMargin)
+    high = disk.alpha_high if multiloop else disk.alpha
     worst_low = max(classical, key=lambda c: c.gain_low)
     worst_high = min(classical, key=lambda c: c.gain_high)
     worst_pm = min(classical, key=lambda c: c.phase_deg)
@@ -235,8 +268,11 @@ def _score(problem: "Problem", cl: ClosedLoop, monte_carlo: "MonteCarlo | None")
         disk_margin_freq=disk.frequency,
         alpha_multiloop_low=disk.alpha,
         alpha_multiloop_high=high,
+        alpha_multiloop_gap=disk.gap if multiloop else 0.0,
+        alpha_multiloop_gap_reason=disk.gap_reason if multiloop else "",
         cost_mc=mc,
         cost_mc_halfwidth=hw,
+        **facts,
     )
 
 

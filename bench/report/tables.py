@@ -212,6 +212,25 @@ def _expected_ratio(g: Group) -> str:
     return g.stat("_ratio", rows=ratios) if ratios else "—"
 
 
+def _order_cell(g: Group) -> str:
+    """The controller's order and, in parentheses, that of its minimal realisation (its range over the
+    rows' seeds); the order alone where the rows predate ``minimal_order``; ``—`` without a controller."""
+    orders, minimal = set(), set()
+    for r in g.ok:
+        AK = (r.get("controller") or {}).get("AK")
+        if AK is None:
+            continue
+        orders.add(len(AK))
+        if isinstance(r.get("minimal_order"), int) and not isinstance(r.get("minimal_order"), bool):
+            minimal.add(r["minimal_order"])
+    if not orders:
+        return "—"
+    order = "–".join(str(k) for k in sorted({min(orders), max(orders)}))
+    if not minimal:
+        return order
+    return f"{order} ({'–'.join(str(k) for k in sorted({min(minimal), max(minimal)}))})"
+
+
 @dataclass(frozen=True)
 class Column:
     """One column of the results tables: its name (``--columns``), its header in the report and in the
@@ -258,13 +277,16 @@ COLUMNS: dict[str, Column] = {c.name: c for c in (
            lambda g: _stable_cell(g, "stable_over_support"), help="stable for every input gain in [1-b, 1+b]"),
     Column("expected_ratio", "E[J] / J_LQG", "E[J]/J_LQG", _expected_ratio,
            help="exact expected cost over the input gains [1-b, 1+b], over J_LQG"),
+    Column("order", "order (minimal)", "order", _order_cell,
+           lambda rows: any((r.get("controller") or {}).get("AK") is not None for r in rows),
+           help="controller order (order of its minimal realisation, where smaller it is a finding)"),
     Column("warnings", "rows with warnings", "warned", _warnings_cell, help="rows whose cell raised warnings"),
     Column("evaluations", "evaluations", "evals", lambda g: g.stat("evaluations", 4),
            help="cost or gradient evaluations, as the method reports them"),
 )}
 #: The report's columns (those that do not apply to a problem's rows are left out).
 REPORT_COLUMNS = ("method", "n", "failed", "cost", "cost_ratio", "alpha", "m_d", "disk_gains", "disk_pm",
-                  "gain_margins", "pm", "stable", "time", "multiloop", "delay")
+                  "gain_margins", "pm", "stable", "time", "multiloop", "delay", "order")
 #: The terminal's default columns: they fit 100 characters (`TERMINAL_WIDTH`).
 SHOW_COLUMNS = ("method", "n", "failed", "cost_ratio", "m_d", "disk_pm", "stable", "time")
 TERMINAL_WIDTH = 100
