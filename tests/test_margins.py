@@ -4,8 +4,10 @@ import control
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.optimize
 
 import bench
+import problems
 from bench.kernel.margins import (
     DISK_MARGIN_TOL,
     GAIN_CROSSING_TOL,
@@ -17,6 +19,7 @@ from bench.kernel.margins import (
     disk_gain_range,
     disk_phase_margin_deg,
 )
+from bench.kernel.scoring import closed_loop, input_sensitivity
 
 LOOPS = {
     "first-order": control.tf([1], [1, 1]),
@@ -114,3 +117,27 @@ def test_crossing_tests_accept_exactly_their_stated_tolerance():
         assert not _is_gain_crossing(np.array([(1 + 1.01 * GAIN_CROSSING_TOL) * unit]))[0]
         assert not _is_gain_crossing(np.array([(1 - 1.01 * GAIN_CROSSING_TOL) * unit]))[0]
     assert not _is_phase_crossing(np.array([np.inf + 0j]))[0] and not _is_gain_crossing(np.array([np.nan + 0j]))[0]
+
+
+def test_a_flat_peak_the_hamiltonian_test_misses_is_found():
+    """Doyle with a second-order structured-frontier controller: |S - 1/2| is flat at its peak (it stays
+    within 1e-9 of it over 0.2% in frequency), and at a level 9.5e-10 below the peak the Hamiltonian's
+    two crossing eigenvalues are nearly double, so rounding moves them off the axis and the level test
+    reports none. The norm is then checked by maximising the gain on the last crossing interval."""
+    p = problems.get("doyle")
+    K = bench.Controller(AK=[[0.0, -0.613928557460204], [1.0, -0.7802926030252131]], BK=[[1.0], [0.0]],
+                         CK=[[-94.22502811384497, 168.94346581486883]], dt=0.1)
+    A, B, C, D = input_sensitivity(closed_loop(p, K))
+
+    def gain(theta: float) -> float:  # |S(e^{j theta}) - 1/2| by a dense solve
+        z = np.exp(1j * theta)
+        return float(abs((C @ np.linalg.solve(z * np.eye(A.shape[0]) - A, B) + D - 0.5)[0, 0]))
+
+    theta = np.linspace(0.0, np.pi, 20001)
+    k = int(np.argmax([gain(t) for t in theta]))
+    res = scipy.optimize.minimize_scalar(lambda t: -gain(t), bounds=(theta[k - 1], theta[k + 1]), method="bounded",
+                                         options={"xatol": 1e-13})
+    peak = -float(res.fun)
+    alpha = bench.score(p, K).alpha
+    # alpha = 1/g with g <= peak <= g (1 + 2 HINF_TOL): never above 1/peak by more than DISK_MARGIN_TOL
+    assert 1.0 / peak <= alpha <= (1.0 / peak) * (1 + DISK_MARGIN_TOL)

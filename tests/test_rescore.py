@@ -95,6 +95,30 @@ def test_a_changed_scorer_changes_only_scores(db, monkeypatch):
         assert after[cid] == before[cid]  # outside the filter: untouched
 
 
+def test_rows_whose_verdict_or_margin_moved_are_listed(db, capsys):
+    """A stored margin off by 1e-6 and a stored verdict flipped come back as the scorer's, and both rows
+    are listed with the old and new values; a move below LISTED_CHANGE (1e-10) and a column the row did
+    not have yet are not listed."""
+    con = sqlite3.connect(db)
+    with con:
+        con.execute(f"UPDATE {TABLE} SET alpha = alpha * (1 + 1e-6) WHERE method = 'lqg' AND problem = 'doyle'")
+        con.execute(f"UPDATE {TABLE} SET m_d = m_d * (1 + 1e-12) WHERE method = 'ltr'")
+        con.execute(f"UPDATE {TABLE} SET stable = 0, status = 'failed' WHERE problem = 'boeing747-lateral' "
+                    "AND method = 'lqg'")
+        con.execute(f"UPDATE {TABLE} SET minimal_order = NULL")
+    con.close()
+    assert main(["rescore", "--db", str(db)]) == 0
+    out = capsys.readouterr().out
+    lines = [ln.strip() for ln in out.splitlines()]
+    assert lines[0] == "2 rows whose verdict or a margin moved (beyond 1e-10 relative):"
+    listed = sorted(lines[1:])
+    assert len(listed) == 2
+    assert listed[0].startswith("boeing747-lateral lqg seed=0: status failed -> ok; stable False -> True")
+    assert listed[1].startswith("doyle lqg seed=0: alpha ") and "->" in listed[1]
+    with Store(db) as store:
+        assert all(isinstance(r["minimal_order"], int) for r in store.rows() if r["controller"])
+
+
 def test_an_unstable_users_row_stays_without_margins(db):
     with Store(db) as store:
         rescore(store, methods=["mine"])
@@ -203,3 +227,12 @@ def test_rescore_gives_rows_stored_with_a_bare_id_their_full_method_id(tmp_path)
         result = rescore(store)
         ids = {r["method"]: r["method_id"] for r in store.rows()}
     assert ids == {"ltr": "ltr[form=delayed,q=10]", "t-none": "t-none"} and result.relabelled == 1
+
+
+def test_a_stored_empty_sequence_equals_its_declared_default():
+    """A run stores parameters as JSON, so a default ``()`` comes back as ``[]``: the id leaves it out."""
+    method = methods.get("rl-robust")
+    defaults = method.resolve(runner_module.problem_settings("AC1", method))
+    stored = json.loads(json.dumps({**defaults, "m_d_factor": 1.1}))
+    assert stored["box_high"] == [] and defaults["box_high"] == ()
+    assert runner_module.labelled_id(method, stored, defaults) == "rl-robust[m_d_factor=1.1,oracle=exact]"

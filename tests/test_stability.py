@@ -72,6 +72,20 @@ def test_a_cluster_within_rounding_of_instability_is_not_certified():
     assert c.stable == (c.spectral_radius < 1.0)
 
 
+def test_a_badly_scaled_realisation_is_proved_after_balancing():
+    """States scaled over eight decades (as a controller's realisation can be): ``||A||`` ~ 1e6, and the
+    rounding bound of the Stein check on ``A`` itself swamps the proof; on the balanced matrix it holds."""
+    rng = np.random.default_rng(3)
+    n = 12
+    T = np.triu(rng.standard_normal((n, n)) * 0.3, 1) + np.diag(rng.uniform(0.5, 0.995, n))
+    d = np.logspace(0, 8, n)
+    A = (hidden(T, rng) * d[:, None]) / d[None, :]
+    form = SchurForm(A, 1.0)
+    c = certify_stability(form)
+    assert c.verdict == "stable" and c.balanced
+    assert c.radius_bound >= float(np.max(np.diag(T)))
+
+
 def test_eigenvalues_on_the_unit_circle_are_not_certified():
     c = certify_stability(SchurForm(np.diag([1.0, 0.5]), 1.0))  # a sampled integrator
     assert not c.certified and not c.stable

@@ -485,10 +485,24 @@ def hinf_norm_of(sys: SchurSystem, *, tol: float = HINF_TOL) -> HinfNorm:
         lb, w_peak = d_norm, np.inf
     if lb == 0.0:
         return HinfNorm(0.0, 0.0)
+    # The start grid's neighbours of its best point: the bracket of the first check below.
+    bracket = (float(w_try[max(i - 1, 0)]), float(w_try[min(i + 1, w_try.size - 1)])) if np.isfinite(w_peak) else None
     for _ in range(100):
         w_cross = _crossings(sys.continuous, (1.0 + 2.0 * tol) * lb)
         if w_cross.size == 0:
-            break
+            # Near a flat peak the two crossings at a level just below it are a nearly double Hamiltonian
+            # eigenvalue, which rounding can push off the axis (~sqrt(eps) relative), so "no crossing" is
+            # checked by maximising the gain on the last crossing interval: a value above the level
+            # resumes the iteration from there.
+            if bracket is None or refine:
+                break
+            g_max, w_max = _maximise(sys, *bracket, lb, w_peak)
+            bracket = None
+            w_max = float(w_max)
+            if g_max <= (1.0 + 2.0 * tol) * lb:
+                break
+            lb, w_peak = g_max, w_max
+            continue
         # Midpoints between consecutive crossings (a lone crossing is tested at itself).
         mids = 0.5 * (w_cross[:-1] + w_cross[1:]) if w_cross.size > 1 else w_cross
         g_mid = sys.gain(mids)
@@ -496,6 +510,7 @@ def hinf_norm_of(sys: SchurSystem, *, tol: float = HINF_TOL) -> HinfNorm:
         if g_mid[j] <= lb * (1.0 + 1e-15):
             break
         lb, w_peak = float(g_mid[j]), float(mids[j])
+        bracket = (float(w_cross[j]), float(w_cross[j + 1])) if w_cross.size > 1 else None
         if refine and w_cross.size > 1:
             lb, w_peak = _maximise(sys, w_cross[j], w_cross[j + 1], lb, w_peak)
     return HinfNorm(lb, to_rad_s(form, w_peak))

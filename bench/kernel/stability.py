@@ -16,7 +16,10 @@ solution of ``P = A P A' + I``, and two facts checked with rounding bounds:
   1985, Sec. 13.2).
 
 ``P`` need not solve the equation exactly: any symmetric ``P`` with those properties is a proof, so
-only the check is done with care. ``fl(P - A P A')`` differs from ``P - A P A'`` elementwise by at
+only the check is done with care. A badly scaled ``A`` (a controller realised with states of very
+different sizes: ``||A|| ~ 1e5`` with a balanced norm of 10) makes the rounding bound useless; where the
+first attempt proves nothing, it is repeated on ``D^-1 A D`` with ``D`` the diagonal of powers of 2
+that balances ``A`` (LAPACK ``gebal``, exact in binary arithmetic, the same eigenvalues). ``fl(P - A P A')`` differs from ``P - A P A'`` elementwise by at
 most ``gamma_{2n+1} (|P| + |A| |P| |A'|)`` (``gamma_k = k u / (1 - k u)``, Higham, Accuracy and
 Stability of Numerical Algorithms, 2nd ed., 2002, Sec. 3.5), bounded in norm by its Frobenius
 norm; a symmetric eigenvalue solver returns the eigenvalues of a matrix within
@@ -27,10 +30,11 @@ norm; a symmetric eigenvalue solver returns the eigenvalues of a matrix within
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
+import scipy.linalg
 
 from bench.kernel.lti import SchurForm, dlyap_schur
 
@@ -66,6 +70,8 @@ class StabilityCertificate:
         Computed ``lambda_min(P)``; ``p_error`` is its rounding bound.
     p_error : float
         The bound ``EIGENVALUE_ERROR n u ||P||_F`` within which ``p_min`` is known.
+    balanced : bool
+        The proof is on the balanced matrix ``D^-1 A D`` (see the module notes).
     """
 
     verdict: Verdict
@@ -75,6 +81,7 @@ class StabilityCertificate:
     q_min: float = -math.inf
     p_min: float = math.nan
     p_error: float = math.nan
+    balanced: bool = False
 
     @property
     def certified(self) -> bool:
@@ -111,9 +118,21 @@ def certify_stability(form: SchurForm) -> StabilityCertificate:
     'unstable'
     """
     rho = form.spectral_radius
-    n = form.order
-    if n == 0:
+    if form.order == 0:
         return StabilityCertificate("stable", 0.0, radius_bound=0.0, residual=0.0, q_min=1.0, p_min=1.0, p_error=0.0)
+    first = _stein_proof(form, rho)
+    if first.certified:
+        return first
+    balanced, _ = scipy.linalg.matrix_balance(form.A, permute=False, separate=True)
+    if np.array_equal(balanced, form.A):
+        return first
+    second = _stein_proof(SchurForm(balanced, form.dt), rho)
+    return replace(second, balanced=True) if second.certified else first
+
+
+def _stein_proof(form: SchurForm, rho: float) -> StabilityCertificate:
+    """The certificate from ``form``'s own Stein solution (``rho``: the spectral radius reported)."""
+    n = form.order
     A = form.A
     with np.errstate(all="ignore"):
         try:

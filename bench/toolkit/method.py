@@ -270,10 +270,15 @@ def int_param(params: Mapping[str, Any], key: str, minimum: int = 1) -> int:
 
 def method_id(name: str, params: Mapping[str, Any], defaults: Mapping[str, Any] | None = None) -> str:
     """benchopt-style id ``name[k=v,...]`` listing the parameters that differ from ``defaults``."""
-    shown = {k: v for k, v in sorted(params.items()) if defaults is None or defaults.get(k) != v}
+    shown = {k: v for k, v in sorted(params.items()) if defaults is None or _plain(defaults.get(k)) != _plain(v)}
     if not shown:
         return name
     return f"{name}[{','.join(f'{k}={_fmt(v)}' for k, v in shown.items())}]"
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with lists as tuples, so that a stored (JSON) sequence equals its declared default."""
+    return tuple(_plain(v) for v in value) if isinstance(value, (list, tuple)) else value
 
 
 def _fmt(value: Any) -> str:
