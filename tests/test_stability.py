@@ -13,6 +13,7 @@ from bench import score
 from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.lti import SchurForm
 from bench.kernel.stability import certify_stability
+from bench.report.tables import COLUMNS, Group
 from bench.toolkit.youla import Basis
 
 
@@ -105,3 +106,11 @@ def test_the_scorer_carries_the_certificate():
 def test_tiny_orders(n):
     c = certify_stability(SchurForm(np.full((n, n), 0.5), 1.0))
     assert c.verdict == "stable" and c.radius_bound <= 0.5 + 1e-12 or n == 0
+
+
+def test_the_results_table_marks_verdicts_no_certificate_proves():
+    rows = [{"status": "ok", "stable": True, "stability_certified": True},
+            {"status": "ok", "stable": True, "stability_certified": False},
+            {"status": "failed", "stable": False, "stability_certified": True}]
+    assert COLUMNS["stable"].cell(Group(rows)) == "2/3 (1 not certified)"
+    assert COLUMNS["stable"].cell(Group(rows[:1] + rows[2:])) == "1/2"

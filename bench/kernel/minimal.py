@@ -209,11 +209,6 @@ def _balanced(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, 
     return A * (d[np.newaxis, :] / d[:, np.newaxis]), B / d[:, np.newaxis], C * d[np.newaxis, :]
 
 
-# Below this many states left, a step forms the block's dense left singular vectors (LAPACK call
-# overhead dominates); above, it applies Householder reflectors: O(n^3) in all instead of O(n^4 / m).
-_DENSE_BELOW = 48
-
-
 def _controllable_part(A: np.ndarray, B: np.ndarray, C: np.ndarray,
                        threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(Ac, Bc, Cc)``: the controllable part of ``(A, B, C)`` by the orthogonal staircase.
@@ -227,24 +222,13 @@ def _controllable_part(A: np.ndarray, B: np.ndarray, C: np.ndarray,
     k = 0
     block = B
     while k < n and block.shape[1] > 0:
-        if n - k <= _DENSE_BELOW:
-            # Few states left: the dense left singular vectors of the block, one small SVD per step.
-            U, s, _ = np.linalg.svd(block, full_matrices=True)
-            r = int(np.count_nonzero(s > threshold))
-            if r == 0:
-                break
-            A[k:, :] = U.T @ A[k:, :]
-            A[:, k:] = A[:, k:] @ U
-            B[k:, :] = U.T @ B[k:, :]
-            C[:, k:] = C[:, k:] @ U
-            block = A[k + r:, k:k + r]
-            k += r
-            continue
         # The block's left singular vectors, as Householder reflectors Q (applied in O(n (n - k) c),
         # not as a dense (n - k)-square matrix) times the left singular vectors U of the small R.
-        (qr, tau), _ = scipy.linalg.qr(block, mode="raw")
+        qr, tau, _, info = lapack.dgeqrf(block)
+        if info != 0:
+            raise ValueError(f"dgeqrf: illegal argument {-info}")
         lead = min(block.shape)
-        U, s, _ = scipy.linalg.svd(np.triu(qr[:lead, :lead]), lapack_driver="gesvd")
+        U, s, _ = np.linalg.svd(np.triu(qr[:lead, :]))
         r = int(np.count_nonzero(s > threshold))
         if r == 0:
             break

@@ -196,8 +196,14 @@ def _range_cell(g: Group, low: str, high: str, bounded: bool) -> str:
 
 
 def _stable_cell(g: Group, key: str = "stable") -> str:
+    """``stable/scored``; for the nominal verdict also how many of them no Stein certificate proves
+    (``stability_certified`` False: taken from the eigenvalues alone)."""
     scored = [r for r in g.rows if r.get(key) is not None]
-    return f"{sum(1 for r in scored if r[key])}/{len(scored)}" if scored else "—"
+    if not scored:
+        return "—"
+    text = f"{sum(1 for r in scored if r[key])}/{len(scored)}"
+    unproved = sum(1 for r in scored if r.get("stability_certified") is False) if key == "stable" else 0
+    return text + (f" ({unproved} not certified)" if unproved else "")
 
 
 def _warnings_cell(g: Group) -> str:
