@@ -93,9 +93,25 @@ def cluster(tmp_path_factory):
 def client(cluster):
     with distributed.Client(cluster.scheduler_address, timeout="30s") as c:
         yield c
-        # A killed worker is back (the Nanny restarts it) for the next test. The bound is liveness only:
-        # a restart re-imports numpy, scipy and the plugins, which can take minutes on a loaded machine with 2 cores.
-        c.wait_for_workers(2, timeout=_RESTART_S)
+        _restore_workers(cluster, c)
+
+
+def _restore_workers(cluster: distributed.LocalCluster, client: distributed.Client) -> None:
+    """Two workers again for the next test. A killed worker is normally restarted by its Nanny, but
+    distributed can close the Nanny instead (its restart races the scheduler's removal of the dead
+    worker: "Restarting worker", then "Closing Nanny ... Reason: nanny-close"); a closed Nanny's worker is
+    then replaced by a new one. The bound is liveness only: a start re-imports numpy, scipy and the
+    plugins, which can take minutes on a loaded machine with 2 cores."""
+    deadline = time.monotonic() + _RESTART_S
+    while len(client.scheduler_info()["workers"]) < 2:
+        closed = [name for name, nanny in cluster.workers.items() if nanny.status.name in ("closed", "failed")]
+        for name in closed:
+            cluster.worker_spec.pop(name, None)
+            cluster.workers.pop(name, None)
+        if closed:
+            cluster.scale(2)
+        assert time.monotonic() < deadline, f"only {len(client.scheduler_info()['workers'])} of 2 workers"
+        time.sleep(0.5)
 
 
 def _idle_children() -> list[int]:
@@ -230,7 +246,7 @@ def test_dask_worker_killed_mid_run_gives_one_row_per_cell(cluster, client, tmp_
         assert not failed  # the scheduler ran the lost cell again elsewhere
         return
     assert 1 <= len(failed) <= 2  # the cell it ran, and one it may have held queued
-    client.wait_for_workers(2, timeout=_RESTART_S)
+    _restore_workers(cluster, client)
     out = _bench(db, *cells, "--retry-failed", timeout=120)
     assert out.returncode == 0, out.stderr
     rows = _rows(db)
