@@ -268,7 +268,7 @@ def test_any_real_dtype():
     (np.zeros((2, 3)), np.zeros((2, 1)), np.zeros((1, 3)), "A"),
     (np.zeros(2), np.zeros((2, 1)), np.zeros((1, 2)), "A"),
     (np.zeros((2, 2)), np.zeros((3, 1)), np.zeros((1, 2)), "B"),
-    (np.zeros((2, 2)), np.zeros(2), np.zeros((1, 2)), "B"),
+    (np.zeros((2, 2)), np.zeros(3), np.zeros((1, 2)), "B"),  # a 1-D B is a column: of the wrong length here
     (np.zeros((2, 2)), np.zeros((2, 1)), np.zeros((1, 3)), "C"),
     (np.zeros((2, 2)), np.zeros((2, 1)), np.zeros((1, 2, 1)), "C"),
     (np.eye(2) * 1j, np.zeros((2, 1)), np.zeros((1, 2)), "A"),

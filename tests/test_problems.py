@@ -248,6 +248,14 @@ def test_non_finite_entries(field: str, bad: float) -> None:
     assert "NaN or infinite" in err.reason
 
 
+@pytest.mark.parametrize("field", ["A", "B", "C", "Q"])
+def test_complex_entries_are_refused_not_truncated(field: str) -> None:
+    value = np.array(_base()[field], dtype=complex)
+    value[0, 0] += 1e-3j
+    err = _raises(field, **{field: value})
+    assert "complex" in err.reason
+
+
 @pytest.mark.parametrize(
     "field, value, words",
     [

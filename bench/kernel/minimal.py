@@ -54,6 +54,7 @@ import scipy.linalg
 from scipy.linalg import lapack
 
 from bench.kernel.errors import InvalidDataError
+from bench.kernel.validation import as_matrix
 
 #: Relative rank tolerance of `minimal_order`: a singular value of a staircase block counts as zero
 #: when it is at most ``MINIMAL_ORDER_TOL * max(1, ||A||_F, ||B||_F, ||C||_F)``. Rounding enters the
@@ -166,27 +167,13 @@ def minimal_realisation(A: np.ndarray, B: np.ndarray, C: np.ndarray, *, tol: flo
 
 
 def _checked(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The three matrices as float64 arrays, or `InvalidDataError` naming the one that is wrong."""
-    out = []
-    for name, M in (("A", A), ("B", B), ("C", C)):
-        M = np.asarray(M)
-        if M.ndim != 2:
-            raise InvalidDataError(name, f"must be a 2-D array, got shape {M.shape}")
-        if not (np.issubdtype(M.dtype, np.floating) or np.issubdtype(M.dtype, np.integer)):
-            raise InvalidDataError(name, f"must be real, got dtype {M.dtype}")
-        M = M.astype(np.float64)
-        if not np.all(np.isfinite(M)):
-            raise InvalidDataError(name, "must be finite (it holds inf or nan)")
-        out.append(M)
-    A, B, C = out
+    """The three matrices as finite float arrays (`bench.kernel.validation.as_matrix`: a 1-D ``B`` is a
+    column), or `InvalidDataError` naming the one that is wrong."""
+    A = as_matrix(A, "A")
     n = A.shape[0]
     if A.shape != (n, n):
         raise InvalidDataError("A", f"must be square, got shape {A.shape}")
-    if B.shape[0] != n:
-        raise InvalidDataError("B", f"needs {n} rows (the order of A), got shape {B.shape}")
-    if C.shape[1] != n:
-        raise InvalidDataError("C", f"needs {n} columns (the order of A), got shape {C.shape}")
-    return A, B, C
+    return A, as_matrix(B, "B", rows=n), as_matrix(C, "C", cols=n)
 
 
 def _size(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> float:

@@ -22,6 +22,8 @@ def as_matrix(
     Scalars become 1x1 matrices and 1-D arrays become columns, so ``R=1`` and
     ``B=[0.1, 0.2]`` are accepted as the paper writes them.
     """
+    if np.iscomplexobj(value):  # a cast to float would drop the imaginary parts with only a warning
+        raise error(field, "has complex entries; expected a real matrix")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
