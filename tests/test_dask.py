@@ -67,10 +67,6 @@ def _same(a, b) -> bool:
     return a == b
 
 
-# Longest wait for a restarted worker to rejoin the cluster (a liveness bound, not a timing check).
-_RESTART_S = 300
-
-
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     _SITE[:] = [make_test_plugin(tmp_path_factory.mktemp("site"))]
@@ -93,25 +89,17 @@ def cluster(tmp_path_factory):
 def client(cluster):
     with distributed.Client(cluster.scheduler_address, timeout="30s") as c:
         yield c
-        _restore_workers(cluster, c)
 
 
-def _restore_workers(cluster: distributed.LocalCluster, client: distributed.Client) -> None:
-    """Two workers again for the next test. A killed worker is normally restarted by its Nanny, but
-    distributed can close the Nanny instead (its restart races the scheduler's removal of the dead
-    worker: "Restarting worker", then "Closing Nanny ... Reason: nanny-close"); a closed Nanny's worker is
-    then replaced by a new one. The bound is liveness only: a start re-imports numpy, scipy and the
-    plugins, which can take minutes on a loaded machine with 2 cores."""
-    deadline = time.monotonic() + _RESTART_S
-    while len(client.scheduler_info()["workers"]) < 2:
-        closed = [name for name, nanny in cluster.workers.items() if nanny.status.name in ("closed", "failed")]
-        for name in closed:
-            cluster.worker_spec.pop(name, None)
-            cluster.workers.pop(name, None)
-        if closed:
-            cluster.scale(2)
-        assert time.monotonic() < deadline, f"only {len(client.scheduler_info()['workers'])} of 2 workers"
-        time.sleep(0.5)
+@pytest.fixture
+def own_cluster(cluster):
+    """A cluster of two workers for one test that kills a worker, so that no later test depends on the
+    killed worker's restart (distributed may close its Nanny instead of restarting it). Started after the
+    module's cluster, whose fixture has set the workers' environment."""
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as c:
+        with distributed.Client(c.scheduler_address, timeout="30s") as cl:
+            yield c, cl
 
 
 def _idle_children() -> list[int]:
@@ -208,7 +196,8 @@ def test_dask_timeout_kills_the_cell_and_the_worker_runs_the_next(cluster, clien
 
 
 @pytest.mark.parametrize("allowed_failures", [0, 3])
-def test_dask_worker_killed_mid_run_gives_one_row_per_cell(cluster, client, tmp_path, allowed_failures):
+def test_dask_worker_killed_mid_run_gives_one_row_per_cell(own_cluster, tmp_path, allowed_failures):
+    cluster, client = own_cluster
     scheduler = cluster.scheduler
     default, scheduler.allowed_failures = scheduler.allowed_failures, allowed_failures
     db = tmp_path / "killed.sqlite"
@@ -246,7 +235,7 @@ def test_dask_worker_killed_mid_run_gives_one_row_per_cell(cluster, client, tmp_
         assert not failed  # the scheduler ran the lost cell again elsewhere
         return
     assert 1 <= len(failed) <= 2  # the cell it ran, and one it may have held queued
-    _restore_workers(cluster, client)
+    # retried on the surviving worker (or on the killed one's restart, whichever the scheduler has)
     out = _bench(db, *cells, "--retry-failed", timeout=120)
     assert out.returncode == 0, out.stderr
     rows = _rows(db)
