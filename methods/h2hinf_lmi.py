@@ -10,17 +10,27 @@ margin above the target, and neither is the exact optimum of the mixed problem. 
 re-scores the controller. Each SDP's controller is certified by its closed loop, whatever the
 solver's status: stable, scored ``m_d >= target`` and exact cost (the scorer's) at most the SDP's
 bound ``trace(Z) J_LQG (1 + 1e-6)``; the cheapest certified scaling is kept (``solver_status`` reads
-e.g. ``"optimal_inaccurate, verified (disk scaling 10)"``), and if none is certified the method raises
-`MethodError` listing each scaling's status and numbers. A plant feedthrough ``D`` is loop-shifted:
+e.g. ``"optimal_inaccurate, verified (disk scaling 10)"``). A plant feedthrough ``D`` is loop-shifted:
 the SDPs are posed for ``y - D u`` and the controller shifted back to read ``y``.
 
-``info["m_d_max"]`` is the largest disk margin any controller of the form achieves: infinite
-for a stable plant (``K = 0`` gives ``S_i = I``, ``alpha = 2``; ``alpha <= 2`` always, since
-``S_i(inf) = I`` for a strictly proper plant), otherwise from the pure H-infinity problem on
-``S_i - I/2``. That problem is singular (``d`` does not reach ``y`` directly), so its infimum may
-not be attained; it is regularised with a bound on ``trace(X) + trace(Y)`` (``1e6`` after the
-scaling) and reported with ``m_d_max_attained``, the margin the scorer
-measures on the reconstructed controller (a certified lower bound on the supremum).
+The SDPs are posed on a conditioned plant: one state change for both channels (H2 balancing of the full
+interconnection, `bench.toolkit.generalized_plant.h2_balancing`, and a scalar `state_scale`), with the
+Lyapunov blocks in delta form (`bench.toolkit.lmi.hinf_constraint`); neither changes the feasible set.
+The channels themselves are not rescaled (as `hinf_synthesis` does for one constraint): with one Lyapunov
+matrix for both, a channel's scale changes the relaxation, which is what the disk scalings explore.
+
+``info["m_d_max"]`` is the largest disk margin any controller of the form achieves against the
+unstructured bound: infinite for a stable plant (``K = 0`` gives ``S_i = I``; ``alpha <= 2`` always), otherwise
+from the pure H-infinity problem on ``S_i - I/2``, solved by the Riccati route
+(`bench.toolkit.hinf_riccati`): ``m_d_max_attained`` is the margin the scorer measures on its controller.
+A cell that gives no certified controller fails with one of two verdicts in ``solver_status``:
+
+* ``infeasible``, with the certificate: the target needs ``||S_i - I/2|| <= g_t`` and the Riccati route
+  refuses every level up to ``g_ref > g_t`` on a regular problem (no controller of the form reaches it), or
+  Clarabel returns a certificate of infeasibility of the mixed LMI at every disk scaling (the target is
+  reachable, but not with one Lyapunov matrix for both channels: `youla-frontier` solves the trade-off
+  over all LTI controllers);
+* ``solver failed``, with each scaling's status: a defect of the solver, not a fact about the plant.
 """
 
 from __future__ import annotations
@@ -31,13 +41,21 @@ from typing import Any, ClassVar, Mapping
 import cvxpy as cp
 import numpy as np
 
-from bench.kernel.errors import InvalidControllerError, MethodError
+from bench.kernel.errors import INFEASIBLE, SOLVER_FAILED, InvalidControllerError, MethodError
 from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.lti import is_schur
 from bench.kernel.margins import alpha_of, m_d_of
 from bench.kernel.scoring import score
 from bench.toolkit import lmi
-from bench.toolkit.generalized_plant import disk_channel, h2_channel, lqg_balancing
+from bench.toolkit.generalized_plant import (
+    channel_balanced,
+    disk_channel,
+    h2_balancing,
+    h2_channel,
+    lqg_plant,
+    state_scale,
+)
+from bench.toolkit.hinf_riccati import riccati_hinf
 from bench.toolkit.method import ModelBasedMethod, Series, Synthesis
 from bench.toolkit.parameters import Param
 from bench.toolkit.targets import (
@@ -47,54 +65,49 @@ from bench.toolkit.targets import (
 )
 
 _SCALINGS = (0.01, 0.1, 1.0, 10.0, 100.0, 1000.0)
-_BALANCE = True
+_FALLBACK = (0.1, 1.0, 10.0)
 _MAX_CACHE: dict[tuple[str, str], dict[str, float]] = {}
 
 
-def largest_disk_margin(problem: Any, form: str = "delayed") -> dict[str, float]:
-    """``m_d_max`` (the SDP's level), ``m_d_max_attained`` (scored margin of the reconstructed
-    controller) and ``m_d_max_status`` (Clarabel's status and the certificate).
+def largest_disk_margin(problem: Any, form: str = "delayed") -> dict[str, Any]:
+    """The largest disk margin against the unstructured bound ``||S_i - I/2||_inf`` over controllers of the
+    form: ``m_d_max`` (from the certified norm of the Riccati route's controller on the disk channel),
+    ``m_d_max_attained`` (the scorer's margin of that controller), ``m_d_max_status`` and
+    ``disk_level_refused``: the largest level the route refused, a lower bound on the least norm when
+    ``m_d_max_regular`` (no regularisation was needed), else nan.
 
-    The SDP's level is reported only when its controller certifies it: a stable loop with
-    ``||S_i - I/2||_inf <= g (1 + VERIFY_RTOL)`` by the scorer, whatever the status said. Otherwise
-    both values are nan and the status says why (this is a fact about the plant reported beside the
-    cell's controller, so it does not fail the cell)."""
+    A stable plant's supremum is infinite (``K = 0``). Where the route gives no controller, both margins
+    are nan and the status says why (a fact about the plant reported beside the cell, never a failure)."""
     key = (problem.fingerprint(), form)
     if key in _MAX_CACHE:
         return _MAX_CACHE[key]
     if is_schur(problem.A, margin=1e-9):  # K = 0 needs a strictly stable plant, not a sampled integrator
-        out = {"m_d_max": math.inf, "m_d_max_attained": math.inf, "m_d_max_status": "stable plant"}
+        out = {"m_d_max": math.inf, "m_d_max_attained": math.inf, "m_d_max_status": "stable plant",
+               "disk_level_refused": math.nan, "m_d_max_regular": False}
     else:
-        P = disk_channel(problem).without_feedthrough()
-        v = lmi.variables(P, form)
-        g = cp.Variable()
-        prob = cp.Problem(cp.Minimize(g), lmi.hinf_constraint(P, v, g) + [cp.trace(v.X) + cp.trace(v.Y) <= 1e6])
+        out = {"m_d_max": math.nan, "m_d_max_attained": math.nan, "disk_level_refused": math.nan,
+               "m_d_max_regular": False}
         try:
-            lmi.run_clarabel(prob)
-            status = prob.status
-        except cp.error.SolverError:
-            status = "solver_error"
-        out = {"m_d_max": math.nan, "m_d_max_attained": math.nan, "m_d_max_status": status}
-        if status in lmi.SOLUTION_STATUSES and g.value is not None:
-            out["m_d_max_status"] = f"{status}, {_certify_level(problem, P, v, float(g.value), out)}"
+            sol = riccati_hinf(disk_channel(problem), form)
+        except MethodError as exc:
+            out["m_d_max_status"] = f"{exc.verdict or SOLVER_FAILED}: {exc}"
+        else:
+            s = score(problem, sol.controller)
+            alpha = 1.0 / sol.verified_norm  # <= 2: S_i(inf) = I for a strictly proper plant
+            out.update(m_d_max=m_d_of(alpha) if alpha < 2.0 else math.inf,
+                       m_d_max_attained=s.m_d, m_d_max_status=sol.status,
+                       m_d_max_regular=sol.regularisation == 0.0,
+                       disk_level_refused=sol.refused if sol.regularisation == 0.0 else math.nan)
     _MAX_CACHE[key] = out
     return out
 
 
-def _certify_level(problem: Any, P: Any, v: lmi.LmiVariables, level: float, out: dict[str, Any]) -> str:
-    """Check the largest-margin SDP's ``level`` on its controller; fill ``out`` when it holds. Returns the verdict."""
-    try:
-        K = lmi.reconstruct(P, v).reading_measurement_with_feedthrough(problem.D)
-    except (MethodError, InvalidControllerError) as exc:
-        return f"not verified: {exc}"
-    s = score(problem, K)
-    if not s.stable:
-        return f"not verified: closed loop unstable (spectral radius {s.spectral_radius:.6g})"
-    norm = 1.0 / s.alpha if s.alpha > 0 else math.inf
-    if not norm <= level * (1.0 + lmi.VERIFY_RTOL):
-        return f"not verified: closed-loop norm {norm:.6g} exceeds the SDP's bound {level:.6g}"
-    out["m_d_max"], out["m_d_max_attained"] = m_d_of(1.0 / level), s.m_d
-    return "verified"
+def conditioning(problem: Any) -> np.ndarray:
+    """The state change shared by both channels' SDPs: `h2_balancing` of the whole interconnection, then
+    the scalar `state_scale` of the result."""
+    full = lqg_plant(problem).without_feedthrough()
+    T = h2_balancing(full)
+    return T * state_scale(full.transformed(T))
 
 
 class H2HinfLmi(ModelBasedMethod):
@@ -111,7 +124,13 @@ class H2HinfLmi(ModelBasedMethod):
     stochastic: ClassVar[bool] = False
 
     def supports(self, spec: Any) -> str | None:
-        return lmi.order_limit_reason(spec.n_states)
+        n = spec.n_states
+        if n <= lmi.MAX_PLANT_ORDER:
+            return None
+        return (f"plant order {n} > {lmi.MAX_PLANT_ORDER}: the mixed LMI solves {len(_SCALINGS)} SDPs per cell, "
+                f"each one 70 s at order 20 (CM1) on 2 cores against 9 s at order 11, and its memory grows as O(n^4) "
+                f"(bench.toolkit.lmi.MAX_PLANT_ORDER); youla-frontier solves the same trade-off, least LQG cost at a "
+                f"disk-margin target, over all LTI controllers at any order")
 
     def synthesize(self, problem: Any, params: Mapping[str, Any], seed: int) -> Synthesis:
         params = self.validate(params)  # kinds and ranges of the declarations above
@@ -120,50 +139,71 @@ class H2HinfLmi(ModelBasedMethod):
         alpha_t = alpha_of(target)
         # 0.1% inside the target so that solver tolerance cannot leave the scored margin below it.
         gamma_t = (1.0 / alpha_t) * (1.0 - 1e-3) if math.isfinite(target) else 0.5
+        reach = largest_disk_margin(problem, form)
+        if gamma_t < reach["disk_level_refused"]:
+            raise MethodError(f"{INFEASIBLE}: m_d >= {target:.6g} needs ||S_i - I/2||_inf <= {gamma_t:.6g}, and the "
+                              f"Riccati route refuses every level up to {reach['disk_level_refused']:.6g} on this "
+                              f"(regular) problem: no controller of the form reaches it (m_d_max "
+                              f"{reach['m_d_max']:.6g})", verdict=INFEASIBLE)
 
         j_ref = lqg_solution(problem).cost
         # The H2 channel is normalised by sqrt(J_LQG). Scaling d by c and e by 1/c leaves
         # ||S_i - I/2|| unchanged but changes how the common Lyapunov variable fits both
         # channels; the conservatism is reduced by trying a few c and keeping the cheapest
         # controller that the shared scorer finds meeting the target.
-        T = lqg_balancing(problem) if _BALANCE else np.eye(problem.n_states)
+        T = conditioning(problem)
         P2s = h2_channel(problem).scaled({"": 1.0}, {"": 1.0 / math.sqrt(j_ref)}).transformed(T).without_feedthrough()
+        Pd0 = disk_channel(problem).transformed(T).without_feedthrough()
         best, iters, tried = None, 0, []
-        for c in _SCALINGS:
-            Pd = disk_channel(problem).scaled({"": c}, {"": 1.0 / c}).transformed(T).without_feedthrough()
-            v = lmi.variables(P2s, form)
-            cons, tr = lmi.h2_constraint(P2s, v)
-            cons += lmi.hinf_constraint(Pd, v, gamma_t)
-            prob = cp.Problem(cp.Minimize(tr), cons)
-            try:
-                lmi.run_clarabel(prob)
-            except cp.error.SolverError:
-                tried.append((c, "solver_error"))
-                continue
-            iters += int(prob.solver_stats.num_iters or 0) if prob.solver_stats else 0
-            if prob.status not in lmi.SOLUTION_STATUSES or tr.value is None:
-                tried.append((c, prob.status))
-                continue
-            try:  # the SDP's controller reads y - D u; shifted back, it reads y
-                K = lmi.reconstruct(P2s, v).reading_measurement_with_feedthrough(problem.D)
-            except (MethodError, InvalidControllerError) as exc:
-                tried.append((c, f"{prob.status}, {exc}"))
-                continue
-            bound = float(tr.value) * j_ref
-            s = score(problem, K)
-            verdict = _verdict(s, bound, target)
-            tried.append((c, f"{prob.status}, {verdict}"))
-            if verdict == "verified" and (best is None or s.cost < best[0]):
-                best = (s.cost, K, bound, c, prob.status)
+        # The disk scalings, then (only if none gave a controller) three of them with each channel balanced
+        # (`channel_balanced`: another relative weight of the two constraints on the shared Lyapunov matrix,
+        # which Clarabel solves on AC9 and Doyle at 1.5 m_d_LQG where the first set fails).
+        for label, H2, disk, scalings in (("", P2s, Pd0, _SCALINGS),
+                                          ("balanced ", channel_balanced(P2s), channel_balanced(Pd0), _FALLBACK)):
+            for c in scalings:
+                Pd = disk.scaled({"": c}, {"": 1.0 / c})
+                v = lmi.variables(H2, form)
+                cons, tr = lmi.h2_constraint(H2, v)
+                cons += lmi.hinf_constraint(Pd, v, gamma_t)
+                prob = cp.Problem(cp.Minimize(tr), cons)
+                key = f"{label}{c:g}"
+                try:
+                    lmi.run_clarabel(prob)
+                except cp.error.SolverError:
+                    tried.append((key, "solver_error"))
+                    continue
+                iters += int(prob.solver_stats.num_iters or 0) if prob.solver_stats else 0
+                if prob.status not in lmi.SOLUTION_STATUSES or tr.value is None:
+                    tried.append((key, prob.status))
+                    continue
+                try:  # the SDP's controller reads y - D u; shifted back, it reads y
+                    K = lmi.reconstruct(H2, v).reading_measurement_with_feedthrough(problem.D)
+                except (MethodError, InvalidControllerError) as exc:
+                    tried.append((key, f"{prob.status}, {exc}"))
+                    continue
+                bound = float(tr.value) * j_ref
+                s = score(problem, K)
+                verdict = _verdict(s, bound, target)
+                tried.append((key, f"{prob.status}, {verdict}"))
+                if verdict == "verified" and (best is None or s.cost < best[0]):
+                    best = (s.cost, K, bound, key, prob.status)
+            if best is not None:
+                break
         if best is None:
-            raise MethodError(f"mixed H2/H-inf LMI: no scaling gave a controller meeting m_d >= {target} "
-                              f"within its SDP's cost bound (statuses {tried})")
+            statuses = ", ".join(f"scaling {c}: {st}" for c, st in tried)
+            if all(st == cp.INFEASIBLE for _, st in tried):
+                raise MethodError(f"{INFEASIBLE}: the mixed LMI (one Lyapunov matrix for both channels) has no solution "
+                                  f"at m_d >= {target:.6g}: Clarabel's certificate of infeasibility at every disk "
+                                  f"scaling; the target itself is reachable up to m_d_max {reach['m_d_max']:.6g} "
+                                  f"(youla-frontier solves the trade-off over all LTI controllers)", verdict=INFEASIBLE)
+            raise MethodError(f"{SOLVER_FAILED}: mixed H2/H-inf LMI: no scaling gave a controller meeting m_d >= "
+                              f"{target:.6g} within its SDP's cost bound ({statuses})", verdict=SOLVER_FAILED)
         _, K, bound, c_best, status = best
         info = {"cost_bound": bound, "m_d_target": target, "alpha_target": alpha_t, "gamma_target": gamma_t, "form": form,
                 "disk_scaling": c_best, "sdp_status": status}
-        info.update(largest_disk_margin(problem, form))
+        info.update(reach)
         return Synthesis(controller=K, iterations=iters, converged=status == cp.OPTIMAL,
-                         solver_status=f"{status}, verified (disk scaling {c_best:g})", info=info)
+                         solver_status=f"{status}, verified (disk scaling {c_best})", info=info)
 
 
 def _verdict(s: Any, bound: float, target: float) -> str:

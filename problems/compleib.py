@@ -61,6 +61,7 @@ import scipy.sparse
 
 from bench.kernel import blas_threads
 from bench.kernel.errors import InvalidProblemError, UnknownNameError
+from bench.kernel.generalized_plant import GeneralizedPlant
 from bench.kernel.riccati import stabilising_dare
 from problems.problem import ContinuousOrigin, Problem, ProblemSummary, zoh
 
@@ -185,6 +186,25 @@ def _load(name: str) -> ContinuousPlant:
 
     return ContinuousPlant(name=name, controlgym_id=str(np.ravel(data["id"])[0]),
                            **{k: matrix(k) for k in ("A", "B1", "B2", "C1", "C", "D11", "D12", "D21")})
+
+
+def hinf_plant(name: str, Ts: float | None = None) -> GeneralizedPlant:
+    """COMPleib's own H-infinity plant ``name`` sampled by zero-order hold: the discrete generalised plant
+    of ``(A, B1, B2, C1, C, D11, D12, D21)`` from the shipped file, ``D22 = 0``, with ``u`` and ``w`` held
+    over each sample. ``Ts`` defaults to the posed problem's sample time (`pose`); plants in `NOT_POSED`
+    need it given.
+
+    Examples
+    --------
+    >>> P = hinf_plant("AC4")
+    >>> P.sizes, P.dt
+    ((4, 2, 1, 2, 2), 0.002)
+    """
+    plant = load(name)
+    dt = pose(name).Ts if Ts is None else Ts
+    Ad, B2d, B1d = zoh(plant.A, plant.B2, plant.B1, dt)
+    return GeneralizedPlant(A=Ad, B1=B1d, B2=B2d, C1=plant.C1, C2=plant.C, D11=plant.D11, D12=plant.D12,
+                            D21=plant.D21, dt=dt)
 
 
 def _gram(M: np.ndarray) -> np.ndarray:

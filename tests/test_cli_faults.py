@@ -40,8 +40,8 @@ def test_a_run_ends_with_the_failures_and_the_retry_hint(tmp_path, harness_plugi
                         "lqg,t-boom,t-unstable", "--jobs", "1")
     assert rc == 0
     assert "2 of these 3 rows failed or timed out, per method (first line of each error):" in err
-    assert "  t-boom: 1 rows\n      1x  ValueError: boom from t-boom" in err
-    assert "t-unstable: 1 rows\n      1x  closed loop unstable: spectral radius 1.1052" in err
+    assert "  t-boom: 1 rows (1 solver failed)\n      1x  ValueError: boom from t-boom" in err
+    assert "t-unstable: 1 rows (1 solver failed)\n      1x  closed loop unstable: spectral radius 1.1052" in err
     assert "python -m bench show --failed" in err and "--retry-failed" in err
     rc, out, err = _run(capsys, "run", "--db", str(tmp_path / "r.sqlite"), "--problems", "doyle", "--methods",
                         "lqg,t-boom,t-unstable", "--jobs", "1")

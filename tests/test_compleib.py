@@ -158,9 +158,15 @@ def test_methods_state_why_they_skip_a_plant():
         return EnvSpec("env-test", s.n_inputs, s.n_outputs, 0.01, s.n_states)
 
     big, small = spec("CM1"), env_spec(problems.get("HE1"))  # orders 20 and 4
-    for name in ("hinf-lmi", "h2hinf-lmi"):
-        assert "plant order 20 > 10" in methods.get(name).supports(big)
-        assert methods.get(name).supports(small) is None
+    h2hinf = methods.get("h2hinf-lmi")
+    assert "plant order 20 > 10" in h2hinf.supports(big) and "youla-frontier" in h2hinf.supports(big)
+    assert h2hinf.supports(small) is None
+    hinf = methods.get("hinf-lmi")  # the Riccati route runs at any order; the LMI alone stops where its SDP cannot fit
+    for s in (small, big, spec("CM5")):
+        assert hinf.supports(s, hinf.resolve(None, {"solver": "auto"})) is None
+    reason = hinf.supports(spec("CM3"), hinf.resolve(None, {"solver": "lmi"}))
+    assert "GiB" in reason and "solver=riccati" in reason
+    assert hinf.supports(small, hinf.resolve(None, {"solver": "lmi"})) is None
     for name in ("rl-search", "structured-frontier"):
         assert methods.get(name).supports(small) is None
         assert methods.get(name).supports(spec("AC14")).startswith("plant order 40 > 20")

@@ -30,19 +30,35 @@ def test_points_feasible_and_monotone(name, targets):
 
 def test_largest_disk_margin():
     s = methods.get("h2hinf-lmi").synthesize(problems.get("doyle"), {"m_d": 1.1, "m_d_factor": 1.25, "form": "delayed"}, 0)
-    # The SDP's level is attained by a scored controller to 0.1% (certified). The regularised disk SDP
-    # is singular (docs/baselines.md), so where Clarabel stops depends on its release: 2.1652, attained
-    # 2.1654, with Clarabel 0.11.1; 2.1559 / 2.1562 with the Clarabel release before it. It
-    # stays above 2.15 (both) and below 3.167, the bound on any LTI controller's m_d on Doyle's plant
-    # (tests/test_structured_frontier.py::test_infeasible_target_is_a_method_error).
-    assert 2.15 <= s.info["m_d_max_attained"] <= 3.167
-    assert s.info["m_d_max"] <= s.info["m_d_max_attained"] * 1.001
+    # The Riccati route on the disk channel (regular after the bilinear map): its controller's certified
+    # norm gives m_d_max, and the scorer measures the same controller. Measured 2.23064 (the route builds at
+    # 1.00003 x its bisection edge), against 2.2307 for structured-frontier's best scored controller
+    # (docs/baselines.md); the bound on any LTI controller's m_d on Doyle's plant is 3.167
+    # (tests/test_structured_frontier.py). Bounds: within 1e-3 of structured-frontier's, and below 3.167.
+    assert 2.2307 * (1 - 1e-3) <= s.info["m_d_max_attained"] <= 3.167
+    assert s.info["m_d_max"] == pytest.approx(s.info["m_d_max_attained"], rel=1e-6)
+    assert s.info["m_d_max_regular"] and s.info["disk_level_refused"] > 0
     f = methods.get("h2hinf-lmi").synthesize(problems.get("flexible"), {"m_d": 1.1, "m_d_factor": 1.25, "form": "delayed"}, 0)
     assert math.isinf(f.info["m_d_max"])  # stable plant: K = 0 gives S_i = I
 
 
 def test_target_above_max_fails_cleanly():
-    with pytest.raises(bench.MethodError):
+    with pytest.raises(bench.MethodError) as err:
         methods.get("h2hinf-lmi").synthesize(problems.get("doyle"), {"m_d": 3.0, "m_d_factor": 1.25, "form": "delayed"}, 0)
+    assert err.value.verdict == "infeasible"  # above m_d_max = 2.231, certified by the Riccati route
     with pytest.raises(bench.InvalidDataError, match="m_d"):
         methods.get("h2hinf-lmi").synthesize(problems.get("doyle"), {"m_d": 0.9, "m_d_factor": 1.25, "form": "delayed"}, 0)
+
+
+def test_unreachable_target_is_infeasible_with_its_certificate():
+    # DIS5 at 2 x m_d_LQG: the target needs ||S_i - I/2|| <= 1.297, and the Riccati route refuses every level
+    # up to 1.945 on the (regular) disk channel: a certified verdict, not a solver failure, and no SDP is run.
+    from bench.harness.runner import Cell, resolve, run_cell
+
+    m = methods.get("h2hinf-lmi")
+    row = run_cell(Cell("DIS5", "h2hinf-lmi", resolve(m, "DIS5", {"m_d_factor": 2.0}), 0))
+    assert row["status"] == "failed" and row["solver_status"] == "infeasible (raised MethodError)"
+    assert "Riccati route refuses every level up to" in row["error"]
+    with pytest.raises(bench.MethodError) as err:
+        m.synthesize(problems.get("DIS5"), {"m_d": 0.0, "m_d_factor": 2.0, "form": "delayed"}, 0)
+    assert err.value.verdict == "infeasible"

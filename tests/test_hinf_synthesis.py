@@ -82,30 +82,37 @@ PLANTS = {
 REFERENCE = {"flexible, weight 1, scaled 1e-4..1e4": lambda: tradeoff("flexible", 1.0)}
 
 
+@pytest.mark.parametrize("solver", ["lmi", "riccati"])
 @pytest.mark.parametrize("label", list(PLANTS))
-def test_gamma_matches_sb10dd_within_1_percent(label):
-    # The current form (DK free) is the problem sb10dd solves. Measured: within 4.4e-5 on every plant
-    # here (the SLICOT example's LMI ends optimal_inaccurate and is certified); test tolerance 1%.
+def test_gamma_matches_sb10dd_within_1_percent(label, solver):
+    # The current form (DK free) is the problem sb10dd solves. Measured: the LMI's gamma_opt within 4.4e-5
+    # on every plant here (the SLICOT example's LMI ends optimal_inaccurate and is certified), both routes'
+    # certified norms within 0.2%; test tolerance 1%. sb10dd's level is an upper bound on the optimum
+    # (bisection rtol 1e-6): the Riccati route's norm has come out at most 2e-5 below it.
     P = PLANTS[label]()
-    res = hinf_synthesis(P, "current")
+    res = hinf_synthesis(P, "current", solver=solver)
     g_ric = sb10dd_gamma(REFERENCE.get(label, PLANTS[label])(), hi=10 * res.gamma)
+    assert res.route == solver and "verified" in res.solver_status
     assert res.gamma == pytest.approx(g_ric, rel=1e-2)
-    assert res.solver_status.endswith("verified")
-    assert res.verified_norm <= res.gamma_used * (1 + res.tolerance)
-    assert res.verified_norm >= g_ric * (1 - 1e-6)  # nothing beats the optimum (bisection rtol 1e-6)
+    assert res.verified_norm == pytest.approx(g_ric, rel=1e-2)
+    if solver == "lmi":
+        assert res.verified_norm <= res.gamma_used * (1 + res.tolerance)
+    assert res.verified_norm >= g_ric * (1 - 1e-4)
 
 
 @pytest.mark.parametrize("label", ["sb10dd-example (D22 != 0)", "doyle with D = 0.3 (D22 != 0)",
                                    "boeing747-lateral, weight 1"])
 def test_verified_norm_is_the_closed_loop_norm(label):
     # slycot's ab13dd on the closed loop of the ORIGINAL plant (D22 included) with the returned
-    # controller. Both are certified level-set methods (ab13dd tol 1e-10, hinf_norm 2e-10): 1e-8.
+    # controller. Both are certified level-set methods (ab13dd tol 1e-10, hinf_norm 2e-10), but ab13dd may
+    # stop on a plateau below the peak (boeing747-lateral with the Riccati route's controller: the value at
+    # w = 0, 1.2e-8 below the one at 1.13 rad/s): never above ours, at most 1e-7 below.
     P = PLANTS[label]()
     res = hinf_synthesis(P)
     A, B, C, D = P.close(res.controller)
     gpeak, _ = slycot.ab13dd("D", "I", "N", "D", A.shape[0], B.shape[1], C.shape[0], A, np.eye(A.shape[0]),
                              B, C, D, 1e-10)
-    assert res.verified_norm == pytest.approx(float(gpeak), rel=1e-8)
+    assert float(gpeak) <= res.verified_norm * (1 + 1e-9) and res.verified_norm <= float(gpeak) * (1 + 1e-7)
     assert res.verified_norm <= res.gamma_used * (1 + res.tolerance)
     assert np.max(np.abs(np.linalg.eigvals(A))) < 1.0
 
@@ -137,8 +144,8 @@ def test_delayed_form_and_an_inaccurate_solve_that_verifies(monkeypatch):
         problem._status = "optimal_inaccurate"
 
     monkeypatch.setattr(lmi, "run_clarabel", inaccurate)
-    res = hinf_synthesis(tradeoff("doyle", 1.0), "delayed")
-    assert res.solver_status == "optimal_inaccurate, optimal_inaccurate, optimal_inaccurate, verified"
+    res = hinf_synthesis(tradeoff("doyle", 1.0), "delayed", solver="lmi")
+    assert res.solver_status == "lmi: optimal_inaccurate, optimal_inaccurate, optimal_inaccurate, verified"
     assert not res.converged and res.controller.is_delayed
     assert res.verified_norm <= res.gamma_used * (1 + res.tolerance)
 
@@ -151,8 +158,12 @@ def test_a_claim_the_controller_does_not_meet_is_a_method_error(monkeypatch):
         return dataclasses.replace(sol, gamma_opt=sol.gamma_opt / 2, gamma_used=sol.gamma_used / 2)
 
     monkeypatch.setattr(lmi, "min_gamma", overclaiming)
-    with pytest.raises(bench.MethodError, match=r"closed-loop norm 93\.\d+ exceeds the SDP's bound 46\.\d+"):
-        hinf_synthesis(tradeoff("doyle", 1.0))
+    with pytest.raises(bench.MethodError, match=r"closed-loop norm 93\.\d+ exceeds the SDP's bound 46\.\d+") as err:
+        hinf_synthesis(tradeoff("doyle", 1.0), solver="lmi")
+    assert err.value.verdict == "solver failed"
+    # auto: the Riccati route answers, and the LMI's failure is reported beside it
+    res = hinf_synthesis(tradeoff("doyle", 1.0))
+    assert res.route == "riccati" and res.routes["lmi"].startswith("failed: closed-loop norm 93.")
 
 
 def _cell(method: str, overrides: dict) -> Cell:
@@ -168,8 +179,8 @@ def test_unverified_hinf_lmi_result_is_a_failed_row_with_the_numbers(monkeypatch
         return dataclasses.replace(K, BK=3.0 * K.BK)
 
     monkeypatch.setattr(lmi, "reconstruct", corrupted)
-    row = run_cell(_cell("hinf-lmi", {"weight": 1.0}))
-    assert row["status"] == "failed"
+    row = run_cell(_cell("hinf-lmi", {"weight": 1.0, "solver": "lmi"}))
+    assert row["status"] == "failed" and row["solver_status"] == "solver failed (raised MethodError)"
     assert "MethodError" in row["error"]
     assert re.search(r"closed loop unstable \(spectral radius 1\.0\d+ >= 1\) with the SDP's controller "
                      r"\(status optimal", row["error"])
@@ -178,13 +189,13 @@ def test_unverified_hinf_lmi_result_is_a_failed_row_with_the_numbers(monkeypatch
 def test_unverified_h2hinf_result_is_a_failed_row_with_the_numbers(monkeypatch):
     real = lmi.h2_constraint
 
-    def halved_bound(P, v, eps=0.0):  # the SDP minimises and reports half its true cost bound
-        cons, tr = real(P, v, eps)
-        return cons, 0.5 * tr
+    def shrunk_bound(P, v, eps=0.0):  # the SDP minimises and reports 1% of its true cost bound (the loosest
+        cons, tr = real(P, v, eps)    # scaling's bound is 7x the exact cost on Doyle, so none can pass)
+        return cons, 0.01 * tr
 
-    monkeypatch.setattr(lmi, "h2_constraint", halved_bound)
+    monkeypatch.setattr(lmi, "h2_constraint", shrunk_bound)
     row = run_cell(_cell("h2hinf-lmi", {"m_d": 1.1}))
-    assert row["status"] == "failed"
+    assert row["status"] == "failed" and row["solver_status"] == "solver failed (raised MethodError)"
     assert "not verified: exact cost" in row["error"] and "exceeds the SDP's bound" in row["error"]
 
 

@@ -47,7 +47,7 @@ from bench.harness.store import (
     to_jsonable,
 )
 from bench.kernel.controller import Controller
-from bench.kernel.errors import InvalidDataError, LqgBenchError, UnknownNameError
+from bench.kernel.errors import CANNOT, SOLVER_FAILED, InvalidDataError, LqgBenchError, UnknownNameError
 from bench.kernel.scoring import SCORER_VERSION, lqg_reference, score
 from bench.kernel.support import support_scores
 from bench.toolkit.environment import env_spec, make_environment
@@ -515,6 +515,14 @@ def format_error(exc: BaseException, frames: int = 4) -> str:
     return f"{head}\n{tail}" if tail else head
 
 
+def failure_status(exc: BaseException, raised: str) -> str:
+    """The ``solver_status`` of a row whose method raised ``exc``: the method's verdict
+    (`bench.kernel.errors.VERDICTS`) when it gave one, e.g. ``"infeasible (raised MethodError)"``;
+    otherwise ``"solver failed (raised ...)"``: an unclassified failure is counted as the solver's."""
+    verdict = getattr(exc, "verdict", None) or SOLVER_FAILED
+    return f"{verdict} (raised {raised})"
+
+
 def timeout_row(cell: Cell, seconds: float | None, elapsed: float | None = None) -> dict[str, Any]:
     """The row of a cell stopped by the per-cell timeout."""
 
@@ -585,7 +593,8 @@ def _compute(cell: Cell, isolate: bool, log: WarningLog) -> dict[str, Any]:
         return row
     row.update(reference_columns(problem))
     if reason is not None:
-        row.update(status="skipped", error=str(reason), solver_status="not run: problem not supported", **collect())
+        row.update(status="skipped", error=str(reason), solver_status=f"{CANNOT}: not run (the method does not apply "
+                   f"here)", **collect())
         return row
 
     t0 = time.perf_counter()
@@ -607,7 +616,7 @@ def _compute(cell: Cell, isolate: bool, log: WarningLog) -> dict[str, Any]:
         if isinstance(exc, IsolatedMethodError):
             log.extend(exc.warnings)
         row.update(status="failed", error=report.describe() if report else format_error(exc),
-                   solver_status=f"raised {report.name if report else type(exc).__name__}",
+                   solver_status=failure_status(exc, report.name if report else type(exc).__name__),
                    synthesis_time=time.perf_counter() - t0, **_usage_columns(env), **collect())
         return row
     row.update(_usage_columns(env))

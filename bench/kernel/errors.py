@@ -43,5 +43,29 @@ class UnknownNameError(LqgBenchError, ValueError):
         super().__init__(f"unknown {kind} {name!r}; known: {listing}")
 
 
+#: The three things a cell that is not ``ok`` can mean, the first words of its ``solver_status``: no
+#: controller of the method's class meets the cell's demand (with the certificate), the method does not
+#: apply here (with the one that does), or a solver gave up (a defect, with the statuses).
+INFEASIBLE = "infeasible"
+CANNOT = "cannot"
+SOLVER_FAILED = "solver failed"
+VERDICTS = (INFEASIBLE, CANNOT, SOLVER_FAILED)
+
+
 class MethodError(LqgBenchError, RuntimeError):
-    """A method failed to synthesise a controller."""
+    """A method failed to synthesise a controller.
+
+    Parameters
+    ----------
+    message : str
+        What happened, with the numbers.
+    verdict : {"infeasible", "cannot", "solver failed"}, optional
+        Which of the three it is (`VERDICTS`); the harness writes it at the head of the row's
+        ``solver_status``. Unset: a failure the method did not classify, counted as a solver failure.
+    """
+
+    def __init__(self, message: str, verdict: str | None = None) -> None:
+        if verdict is not None and verdict not in VERDICTS:
+            raise ValueError(f"verdict must be one of {VERDICTS}, got {verdict!r}")
+        self.verdict = verdict
+        super().__init__(message)

@@ -523,17 +523,35 @@ def show_failed(rows: Sequence[dict[str, Any]], output: str = "text", width: int
     return "\n\n".join(parts)
 
 
+#: What a row that is not ok means (`failure_verdict`), in the order the failure summary lists them.
+FAILURE_VERDICTS = ("infeasible", "cannot", "solver failed", "timed out")
+
+
+def failure_verdict(row: dict[str, Any]) -> str:
+    """Which of `FAILURE_VERDICTS` a failed or timed-out row is: the verdict at the head of its
+    ``solver_status`` (`bench.kernel.errors.VERDICTS`); a timeout is ``"timed out"``; anything else (an
+    unclassified exception, rows stored before verdicts) counts as ``"solver failed"``."""
+    if row.get("status") == "timeout":
+        return "timed out"
+    status = str(row.get("solver_status") or "")
+    return next((v for v in FAILURE_VERDICTS[:3] if status.startswith(v)), "solver failed")
+
+
 def failure_summary(rows: Sequence[dict[str, Any]], limit: int = 5, width: int = TERMINAL_WIDTH) -> list[str]:
-    """Lines summarising the failed and timed-out rows per method: how many, and the first line of each
-    distinct error (the ``limit`` most frequent, with their counts). Empty if none failed."""
+    """Lines summarising the failed and timed-out rows per method: how many, by verdict (infeasible, cannot,
+    solver failed, timed out: `failure_verdict`), and the first line of each distinct error (the ``limit``
+    most frequent, with their counts). Empty if none failed."""
     bad = [r for r in rows if r.get("status") in ("failed", "timeout")]
     by_method: dict[str, Counter[str]] = {}
+    verdicts: dict[str, Counter[str]] = {}
     for r in bad:
         by_method.setdefault(r["method"], Counter())[first_line(r.get("error")) or "(no message)"] += 1
+        verdicts.setdefault(r["method"], Counter())[failure_verdict(r)] += 1
     lines = []
     for method in sorted(by_method, key=lambda m: -sum(by_method[m].values())):
         errors = by_method[method]
-        lines.append(f"  {method}: {sum(errors.values())} rows")
+        split = ", ".join(f"{verdicts[method][v]} {v}" for v in FAILURE_VERDICTS if verdicts[method][v])
+        lines.append(f"  {method}: {sum(errors.values())} rows ({split})")
         for text, n in errors.most_common(limit):
             line = f"    {n:>3}x  {text}"
             lines.append(line if len(line) <= width else line[:width - 1] + "…")

@@ -25,6 +25,8 @@ the block ``D`` in ``D21``'s ``d`` columns; the LMI synthesis handles ``D22 != 0
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.linalg
 
@@ -33,8 +35,8 @@ from bench.kernel.generalized_plant import GeneralizedPlant
 from bench.kernel.lqg_solution import lqg_solution
 from bench.kernel.riccati import stabilising_dare
 
-__all__ = ["GeneralizedPlant", "disk_channel", "h2_balancing", "h2_channel", "lqg_balancing", "lqg_plant",
-           "psd_sqrt", "riccati_balancing", "tradeoff_plant"]
+__all__ = ["GeneralizedPlant", "channel_balanced", "disk_channel", "h2_balancing", "h2_channel", "lqg_balancing",
+           "lqg_plant", "psd_sqrt", "riccati_balancing", "state_scale", "tradeoff_plant"]
 
 
 def psd_sqrt(M: np.ndarray) -> np.ndarray:
@@ -129,6 +131,25 @@ def h2_balancing(P: GeneralizedPlant) -> np.ndarray:
     except (ValueError, np.linalg.LinAlgError):
         return Ds
     return T if np.all(np.isfinite(T)) and np.linalg.cond(T) < 1e12 else Ds
+
+
+def state_scale(P: GeneralizedPlant) -> float:
+    """The scalar ``k`` with ``||[B1 B2]|| / k = k ||[C1; C2]||`` (Frobenius norms): the state change
+    ``x = k x_new`` (`GeneralizedPlant.transformed` with ``k I``) that gives inputs and outputs equal weight."""
+    nb = float(np.linalg.norm(np.hstack([P.B1, P.B2])))
+    nc = float(np.linalg.norm(np.vstack([P.C1, P.C2])))
+    return math.sqrt(nb / nc) if nb > 0 and nc > 0 else 1.0
+
+
+def channel_balanced(P: GeneralizedPlant) -> GeneralizedPlant:
+    """``P`` with every exogenous input divided and every performance output multiplied by one ``c``,
+    ``||[B1; D21]|| / c = c ||[C1 D12]||``: each closed-loop map ``z <- w`` is multiplied by ``c / c``,
+    so its H2 and H-infinity norms and the controller are unchanged, and the LMIs see channels of
+    comparable size (in LQG-balanced coordinates AC4's ``B1`` is 3e2 and its ``C1`` 6e-5, and Clarabel fails)."""
+    nw = float(np.linalg.norm(np.vstack([P.B1, P.D21])))
+    nz = float(np.linalg.norm(np.hstack([P.C1, P.D12])))
+    c = math.sqrt(nw / nz) if nw > 0 and nz > 0 else 1.0
+    return P.scaled({"": 1.0 / c}, {"": c})
 
 
 def tradeoff_plant(problem: "Problem", weight: float, j_ref: float) -> GeneralizedPlant:  # noqa: F821

@@ -18,31 +18,51 @@ is recovered from ``N M' = I - Y X`` (`reconstruct`).
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import cvxpy as cp
 import numpy as np
 
 from bench.kernel.controller import Controller
-from bench.kernel.errors import InvalidDataError, MethodError
+from bench.kernel.errors import SOLVER_FAILED, InvalidDataError, MethodError
 from bench.kernel.generalized_plant import GeneralizedPlant
 from bench.kernel.lti import hinf_norm
-from bench.toolkit.method import order_limit
 
 FORMS = ("delayed", "current")
-#: Largest plant order the full-order LMI methods run on. Their SDPs have O(n^2) variables and
-#: LMIs of size O(n): one H-infinity solve took 1.3 s at order 4 (HE1) and 87 s at order 20 (CM1)
-#: on the 2-core reference machine, so a default grid of 4-7 solves per plant stays in minutes only
-#: up to about order 10.
+#: Largest plant order at which the LMI route runs by default (``solver="auto"``'s cross-check, the mixed
+#: design's default limit). The SDPs have O(n^2) variables and LMIs of size O(n): one H-infinity solve
+#: took 1.3 s at order 4 (HE1) and 87 s at order 20 (CM1) on the 2-core reference machine, so a default
+#: grid of 4-7 solves per plant stays in minutes only up to about order 10.
 MAX_PLANT_ORDER = 10
+#: Most memory an SDP may need before it is attempted: Clarabel stores the Hessian block of a
+#: ``L x L`` semidefinite cone densely, ``d = L (L + 1)/2`` squared doubles (`sdp_bytes`). Order 120
+#: (CM3) would need about 110 GB and abort the process; the limit leaves room for two workers on 24 GiB.
+MAX_SDP_BYTES = 4 * 2**30
 
 
-def order_limit_reason(n_states: int) -> str | None:
-    """Why a full-order LMI method skips a plant of ``n_states`` states (None if it runs)."""
-    return order_limit(n_states, MAX_PLANT_ORDER, "the full-order LMI's SDP grows as O(n^2) variables (one "
-                       "solve took 87 s at order 20 on 2 cores; bench.toolkit.lmi.MAX_PLANT_ORDER)")
+def sdp_bytes(cone_sizes: Sequence[int]) -> int:
+    """Memory Clarabel needs for semidefinite cones of the given sizes ``L``: ``8 d^2`` bytes per cone,
+    ``d = L (L + 1)/2`` (the dense Hessian block of the cone's scaling in its KKT system)."""
+    return sum(8 * (L * (L + 1) // 2) ** 2 for L in cone_sizes)
+
+
+def hinf_cone_sizes(P: GeneralizedPlant) -> tuple[int]:
+    """The size of `hinf_constraint`'s LMI for ``P``: ``4 n + nw + nz``."""
+    n, nw, _, nz, _ = P.sizes
+    return (4 * n + nw + nz,)
+
+
+def lmi_size_reason(P: GeneralizedPlant, what: str, cone_sizes: Sequence[int] | None = None) -> str | None:
+    """Why an SDP of `hinf_constraint`'s shape (or of ``cone_sizes``) for ``P`` is not attempted: its
+    memory (`sdp_bytes`) above `MAX_SDP_BYTES`. None when it fits."""
+    need = sdp_bytes(hinf_cone_sizes(P) if cone_sizes is None else cone_sizes)
+    if need <= MAX_SDP_BYTES:
+        return None
+    return (f"the {what} SDP at plant order {P.A.shape[0]} would need about {need / 2**30:.3g} GiB "
+            f"(limit {MAX_SDP_BYTES / 2**30:g} GiB, bench.toolkit.lmi.MAX_SDP_BYTES)")
 
 
 @dataclass
@@ -96,25 +116,51 @@ def _sym(M: Any) -> Any:
     return 0.5 * (M + M.T)
 
 
+def delta_scale(P: GeneralizedPlant) -> float:
+    """``s = 1/sqrt(tau)`` with ``tau = ||A - I||_2`` clipped to ``[1e-8, 1]``: the weight of the
+    delta-form blocks of `hinf_constraint` and `h2_constraint` (1 when ``A`` is not near the identity)."""
+    n = P.A.shape[0]
+    tau = float(np.linalg.norm(P.A - np.eye(n), 2)) if n else 1.0
+    return 1.0 / math.sqrt(min(max(tau, 1e-8), 1.0))
+
+
+def _lyapunov_blocks(XX: Any, AA: Any, s: float) -> tuple[Any, Any, Any]:
+    """The first two diagonal blocks of the Lyapunov part ``[[XX, AA], [AA', XX]]`` after the congruence
+    ``T = [[I, -s I], [0, s I]]`` (delta form): ``XX``, ``s (AA - XX)``, ``s^2 (2 XX - AA - AA')``.
+
+    For a sampled plant with ``A = I + Ts A_delta`` and ``Ts`` small, ``XX`` and ``AA`` nearly cancel in the
+    Schur complement ``XX - AA' XX^-1 AA``; after the congruence the second block is
+    ``-s^2 Ts (X A_delta + A_delta' X) + O(Ts^2)``, of order 1 for ``s^2 ~ 1/Ts``, so the conic solver does
+    not have to resolve a difference of nearly equal numbers (the delta-operator form of Middleton &
+    Goodwin, 'Digital Control and Estimation: A Unified Approach', 1990). The LMI is the same set."""
+    return XX, s * (AA - XX), s * s * (2 * XX - AA - AA.T)
+
+
 def hinf_constraint(P: GeneralizedPlant, v: LmiVariables, gamma: Any, eps: float = 0.0) -> list[Any]:
-    """``||T_zw||_inf <= gamma`` for the closed loop of ``P`` (``gamma`` a float or scalar variable)."""
+    """``||T_zw||_inf <= gamma`` for the closed loop of ``P`` (``gamma`` a float or scalar variable),
+    in delta form (`_lyapunov_blocks`, with `delta_scale`)."""
     XX, AA, BB, CC, DD = outer(P, v)
     nw, nz, n2 = P.B1.shape[1], P.C1.shape[0], 2 * P.A.shape[0]
+    s = delta_scale(P)
+    M11, M12, M22 = _lyapunov_blocks(XX, AA, s)
     M = cp.bmat([
-        [XX, AA, BB, np.zeros((n2, nz))],
-        [AA.T, XX, np.zeros((n2, nw)), CC.T],
-        [BB.T, np.zeros((nw, n2)), gamma * np.eye(nw), DD.T],
-        [np.zeros((nz, n2)), CC, DD, gamma * np.eye(nz)],
+        [M11, M12, BB, np.zeros((n2, nz))],
+        [M12.T, M22, -s * BB, s * CC.T],
+        [BB.T, -s * BB.T, gamma * np.eye(nw), DD.T],
+        [np.zeros((nz, n2)), s * CC, DD, gamma * np.eye(nz)],
     ])
     return [_sym(M) >> eps * np.eye(M.shape[0])]
 
 
 def h2_constraint(P: GeneralizedPlant, v: LmiVariables, eps: float = 0.0) -> tuple[list[Any], Any]:
-    """Constraints and the bound ``trace(Z) >= ||T_zw||_2^2`` (the LQG cost for `h2_channel`)."""
+    """Constraints and the bound ``trace(Z) >= ||T_zw||_2^2`` (the LQG cost for `h2_channel`), the
+    Gramian LMI in delta form (`_lyapunov_blocks`)."""
     XX, AA, BB, CC, DD = outer(P, v)
     nw, nz, n2 = P.B1.shape[1], P.C1.shape[0], 2 * P.A.shape[0]
     Z = cp.Variable((nz, nz), symmetric=True)
-    M1 = cp.bmat([[XX, AA, BB], [AA.T, XX, np.zeros((n2, nw))], [BB.T, np.zeros((nw, n2)), np.eye(nw)]])
+    s = delta_scale(P)
+    M11, M12, M22 = _lyapunov_blocks(XX, AA, s)
+    M1 = cp.bmat([[M11, M12, BB], [M12.T, M22, -s * BB], [BB.T, -s * BB.T, np.eye(nw)]])
     M2 = cp.bmat([[Z, CC, DD], [CC.T, XX, np.zeros((n2, nw))], [DD.T, np.zeros((nw, n2)), np.eye(nw)]])
     return [_sym(M1) >> eps * np.eye(M1.shape[0]), _sym(M2) >> eps * np.eye(M2.shape[0])], cp.trace(Z)
 
@@ -183,9 +229,9 @@ def solve(problem: cp.Problem, what: str) -> tuple[int, str]:
     try:
         run_clarabel(problem)
     except cp.error.SolverError as exc:
-        raise MethodError(f"{what}: Clarabel failed ({exc})") from exc
+        raise MethodError(f"{what}: Clarabel failed ({exc})", verdict=SOLVER_FAILED) from exc
     if problem.status not in SOLUTION_STATUSES:
-        raise MethodError(f"{what}: SDP status {problem.status!r} (no solution)")
+        raise MethodError(f"{what}: SDP status {problem.status!r} (no solution)", verdict=SOLVER_FAILED)
     stats = problem.solver_stats
     iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
     return iters, str(problem.status)
@@ -222,10 +268,11 @@ def certify_hinf(P: GeneralizedPlant, controller: Controller, bound: float, stat
     rho = float(np.max(np.abs(np.linalg.eigvals(cl[0])))) if cl[0].size else 0.0
     if not rho < 1.0:
         raise MethodError(f"closed loop unstable (spectral radius {rho:.6g} >= 1) with the SDP's controller "
-                          f"(status {status})")
+                          f"(status {status})", verdict=SOLVER_FAILED)
     norm = hinf_norm(*cl, P.dt).value
     if not norm <= bound * (1.0 + rtol):
-        raise MethodError(f"closed-loop norm {norm:.6g} exceeds the SDP's bound {bound:.6g} (status {status})")
+        raise MethodError(f"closed-loop norm {norm:.6g} exceeds the SDP's bound {bound:.6g} (status {status})",
+                          verdict=SOLVER_FAILED)
     return norm
 
 
