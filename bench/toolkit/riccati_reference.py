@@ -1,7 +1,8 @@
-"""Independent reference for the LMI H-infinity synthesis: slycot's Riccati-based ``sb10dd``.
+"""Independent reference for both routes of H-infinity synthesis: slycot's discrete-time Riccati ``sb10dd``.
 
-Used by ``tests/test_hinf.py`` and ``benchmarks/lmi_vs_riccati.py`` (slycot is a test dependency,
-not a runtime one).
+The Riccati route of `bench.hinf_synthesis` (`bench.toolkit.hinf_riccati`) maps the plant to continuous
+time and uses ``sb10fd``; this module calls the discrete-time routine directly, on the plant as given.
+Used by the tests (``tests/test_hinf.py``, ``tests/test_hinf_synthesis.py``, ``tests/test_hinf_riccati.py``).
 """
 
 from __future__ import annotations
