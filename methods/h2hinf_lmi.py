@@ -13,11 +13,12 @@ bound ``trace(Z) J_LQG (1 + 1e-6)``; the cheapest certified scaling is kept (``s
 e.g. ``"optimal_inaccurate, verified (disk scaling 10)"``). A plant feedthrough ``D`` is loop-shifted:
 the SDPs are posed for ``y - D u`` and the controller shifted back to read ``y``.
 
-The SDPs are posed on a conditioned plant: one state change for both channels (H2 balancing of the full
-interconnection, `bench.toolkit.generalized_plant.h2_balancing`, and a scalar `state_scale`), with the
-Lyapunov blocks in delta form (`bench.toolkit.lmi.hinf_constraint`); neither changes the feasible set.
-The channels themselves are not rescaled (as `hinf_synthesis` does for one constraint): with one Lyapunov
-matrix for both, a channel's scale changes the relaxation, which is what the disk scalings explore.
+The SDPs are posed in LQG-balanced coordinates first (`bench.toolkit.generalized_plant.lqg_balancing`);
+where no disk scaling gives a certified controller there, in a conditioned basis (H2 balancing of the full
+interconnection, `h2_balancing`, and a scalar `state_scale`) with the Lyapunov blocks in delta form
+(`bench.toolkit.lmi.hinf_constraint`), neither of which changes the feasible set, and then with each
+channel balanced (`channel_balanced`; with one Lyapunov matrix for both constraints a channel's scale
+changes the relaxation, which is what the disk scalings explore).
 
 ``info["m_d_max"]`` is the largest disk margin any controller of the form achieves against the
 unstructured bound: infinite for a stable plant (``K = 0`` gives ``S_i = I``; ``alpha <= 2`` always), otherwise
@@ -52,6 +53,7 @@ from bench.toolkit.generalized_plant import (
     disk_channel,
     h2_balancing,
     h2_channel,
+    lqg_balancing,
     lqg_plant,
     state_scale,
 )
@@ -151,20 +153,28 @@ class H2HinfLmi(ModelBasedMethod):
         # ||S_i - I/2|| unchanged but changes how the common Lyapunov variable fits both
         # channels; the conservatism is reduced by trying a few c and keeping the cheapest
         # controller that the shared scorer finds meeting the target.
-        T = conditioning(problem)
-        P2s = h2_channel(problem).scaled({"": 1.0}, {"": 1.0 / math.sqrt(j_ref)}).transformed(T).without_feedthrough()
-        Pd0 = disk_channel(problem).transformed(T).without_feedthrough()
+        H2 = h2_channel(problem).scaled({"": 1.0}, {"": 1.0 / math.sqrt(j_ref)})
+        disk = disk_channel(problem)
         best, iters, tried = None, 0, []
-        # The disk scalings, then (only if none gave a controller) three of them with each channel balanced
-        # (`channel_balanced`: another relative weight of the two constraints on the shared Lyapunov matrix,
-        # which Clarabel solves on AC9 and Doyle at 1.5 m_d_LQG where the first set fails).
-        for label, H2, disk, scalings in (("", P2s, Pd0, _SCALINGS),
-                                          ("balanced ", channel_balanced(P2s), channel_balanced(Pd0), _FALLBACK)):
+        # Passes, the next only if no scaling of the one before gave a certified controller: (1) LQG-balanced
+        # coordinates, the plain LMIs, six disk scalings; (2) the conditioned basis (`conditioning`) with the
+        # Lyapunov blocks in delta form, three scalings; (3) the same with each channel balanced
+        # (`channel_balanced`: with one Lyapunov matrix for both constraints, a channel's scale changes the
+        # relaxation, so this is another relative weight, not a no-op). (2) and (3) rescue AC4, AC7 and AC9.
+        for label, T, delta, balanced, scalings in (("", lqg_balancing(problem), False, False, _SCALINGS),
+                                                    ("conditioned ", conditioning(problem), True, False, _FALLBACK),
+                                                    ("balanced ", conditioning(problem), True, True, _FALLBACK)):
+            P2s = H2.transformed(T).without_feedthrough()
+            if balanced:
+                P2s = channel_balanced(P2s)
             for c in scalings:
-                Pd = disk.scaled({"": c}, {"": 1.0 / c})
-                v = lmi.variables(H2, form)
-                cons, tr = lmi.h2_constraint(H2, v)
-                cons += lmi.hinf_constraint(Pd, v, gamma_t)
+                if balanced:
+                    Pd = channel_balanced(disk.transformed(T).without_feedthrough()).scaled({"": c}, {"": 1.0 / c})
+                else:
+                    Pd = disk.scaled({"": c}, {"": 1.0 / c}).transformed(T).without_feedthrough()
+                v = lmi.variables(P2s, form)
+                cons, tr = lmi.h2_constraint(P2s, v, delta=delta)
+                cons += lmi.hinf_constraint(Pd, v, gamma_t, delta=delta)
                 prob = cp.Problem(cp.Minimize(tr), cons)
                 key = f"{label}{c:g}"
                 try:
@@ -177,7 +187,7 @@ class H2HinfLmi(ModelBasedMethod):
                     tried.append((key, prob.status))
                     continue
                 try:  # the SDP's controller reads y - D u; shifted back, it reads y
-                    K = lmi.reconstruct(H2, v).reading_measurement_with_feedthrough(problem.D)
+                    K = lmi.reconstruct(P2s, v).reading_measurement_with_feedthrough(problem.D)
                 except (MethodError, InvalidControllerError) as exc:
                     tried.append((key, f"{prob.status}, {exc}"))
                     continue

@@ -136,12 +136,21 @@ def _lyapunov_blocks(XX: Any, AA: Any, s: float) -> tuple[Any, Any, Any]:
     return XX, s * (AA - XX), s * s * (2 * XX - AA - AA.T)
 
 
-def hinf_constraint(P: GeneralizedPlant, v: LmiVariables, gamma: Any, eps: float = 0.0) -> list[Any]:
+def hinf_constraint(P: GeneralizedPlant, v: LmiVariables, gamma: Any, eps: float = 0.0,
+                    delta: bool = True) -> list[Any]:
     """``||T_zw||_inf <= gamma`` for the closed loop of ``P`` (``gamma`` a float or scalar variable),
-    in delta form (`_lyapunov_blocks`, with `delta_scale`)."""
+    in delta form (`_lyapunov_blocks`, with `delta_scale`) unless ``delta`` is False."""
     XX, AA, BB, CC, DD = outer(P, v)
     nw, nz, n2 = P.B1.shape[1], P.C1.shape[0], 2 * P.A.shape[0]
-    s = delta_scale(P)
+    s = delta_scale(P) if delta else None
+    if s is None:
+        M = cp.bmat([
+            [XX, AA, BB, np.zeros((n2, nz))],
+            [AA.T, XX, np.zeros((n2, nw)), CC.T],
+            [BB.T, np.zeros((nw, n2)), gamma * np.eye(nw), DD.T],
+            [np.zeros((nz, n2)), CC, DD, gamma * np.eye(nz)],
+        ])
+        return [_sym(M) >> eps * np.eye(M.shape[0])]
     M11, M12, M22 = _lyapunov_blocks(XX, AA, s)
     M = cp.bmat([
         [M11, M12, BB, np.zeros((n2, nz))],
@@ -152,15 +161,19 @@ def hinf_constraint(P: GeneralizedPlant, v: LmiVariables, gamma: Any, eps: float
     return [_sym(M) >> eps * np.eye(M.shape[0])]
 
 
-def h2_constraint(P: GeneralizedPlant, v: LmiVariables, eps: float = 0.0) -> tuple[list[Any], Any]:
+def h2_constraint(P: GeneralizedPlant, v: LmiVariables, eps: float = 0.0,
+                  delta: bool = True) -> tuple[list[Any], Any]:
     """Constraints and the bound ``trace(Z) >= ||T_zw||_2^2`` (the LQG cost for `h2_channel`), the
-    Gramian LMI in delta form (`_lyapunov_blocks`)."""
+    Gramian LMI in delta form (`_lyapunov_blocks`) unless ``delta`` is False."""
     XX, AA, BB, CC, DD = outer(P, v)
     nw, nz, n2 = P.B1.shape[1], P.C1.shape[0], 2 * P.A.shape[0]
     Z = cp.Variable((nz, nz), symmetric=True)
-    s = delta_scale(P)
-    M11, M12, M22 = _lyapunov_blocks(XX, AA, s)
-    M1 = cp.bmat([[M11, M12, BB], [M12.T, M22, -s * BB], [BB.T, -s * BB.T, np.eye(nw)]])
+    if delta:
+        s = delta_scale(P)
+        M11, M12, M22 = _lyapunov_blocks(XX, AA, s)
+        M1 = cp.bmat([[M11, M12, BB], [M12.T, M22, -s * BB], [BB.T, -s * BB.T, np.eye(nw)]])
+    else:
+        M1 = cp.bmat([[XX, AA, BB], [AA.T, XX, np.zeros((n2, nw))], [BB.T, np.zeros((nw, n2)), np.eye(nw)]])
     M2 = cp.bmat([[Z, CC, DD], [CC.T, XX, np.zeros((n2, nw))], [DD.T, np.zeros((nw, n2)), np.eye(nw)]])
     return [_sym(M1) >> eps * np.eye(M1.shape[0]), _sym(M2) >> eps * np.eye(M2.shape[0])], cp.trace(Z)
 
