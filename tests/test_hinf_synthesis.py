@@ -189,8 +189,8 @@ def test_unverified_hinf_lmi_result_is_a_failed_row_with_the_numbers(monkeypatch
 def test_unverified_h2hinf_result_is_a_failed_row_with_the_numbers(monkeypatch):
     real = lmi.h2_constraint
 
-    def shrunk_bound(P, v, eps=0.0):  # the SDP minimises and reports 1% of its true cost bound (the loosest
-        cons, tr = real(P, v, eps)    # scaling's bound is 7x the exact cost on Doyle, so none can pass)
+    def shrunk_bound(P, v, eps=0.0, delta=True):  # the SDP minimises and reports 1% of its true cost bound
+        cons, tr = real(P, v, eps, delta)          # (the loosest scaling's is 7x the exact cost on Doyle)
         return cons, 0.01 * tr
 
     monkeypatch.setattr(lmi, "h2_constraint", shrunk_bound)
