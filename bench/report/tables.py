@@ -501,7 +501,7 @@ def show_failed(rows: Sequence[dict[str, Any]], output: str = "text", width: int
     if not bad:
         return f"no failed, timed-out or skipped rows among {len(rows)}"
     if output == "md":
-        body = [[r["problem"], r.get("method_id") or r["method"], str(r.get("seed")), r["status"],
+        body = [[r["problem"], r.get("method_id") or r["method"], str(r.get("seed")), _status_and_verdict(r),
                  first_line(r.get("error")), "; ".join(warning_lines(r)) or "—"] for r in bad]
         return markdown_table(("problem", "method", "seed", "status", "error", "warnings"), body)
     limit = (width or 10**6) - 4
@@ -510,7 +510,7 @@ def show_failed(rows: Sequence[dict[str, Any]], output: str = "text", width: int
         counts = Counter(r["status"] for r in prows)
         lines = [f"== {problem} (" + ", ".join(f"{n} {st}" for st, n in sorted(counts.items())) + ")"]
         for r in prows:
-            lines.append(f"{r.get('method_id') or r['method']}  seed={r.get('seed')}  {r['status']}"
+            lines.append(f"{r.get('method_id') or r['method']}  seed={r.get('seed')}  {_status_and_verdict(r)}"
                          + (f"  after {fmt(r.get('synthesis_time'), 3)} s"
                             if isinstance(r.get("synthesis_time"), float) and not math.isnan(r["synthesis_time"])
                             else ""))
@@ -535,6 +535,14 @@ def failure_verdict(row: dict[str, Any]) -> str:
         return "timed out"
     status = str(row.get("solver_status") or "")
     return next((v for v in FAILURE_VERDICTS[:3] if status.startswith(v)), "solver failed")
+
+
+def _status_and_verdict(row: dict[str, Any]) -> str:
+    """``"failed (infeasible)"``, ``"skipped (cannot)"``, ``"timeout"``: the status with its verdict."""
+    status = row.get("status")
+    if status == "failed":
+        return f"failed ({failure_verdict(row)})"
+    return "skipped (cannot)" if status == "skipped" else str(status)
 
 
 def failure_summary(rows: Sequence[dict[str, Any]], limit: int = 5, width: int = TERMINAL_WIDTH) -> list[str]:
