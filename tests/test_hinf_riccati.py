@@ -131,8 +131,8 @@ def _check_certified(P: GeneralizedPlant, K: Controller, norm: float) -> None:
 # NN2, DIS1: 0.2, PSM: 0.02), with the regularisation the sb10dd reference needs (0: none; DIS1 and PSM
 # have rank-deficient D12 or D21, and sb10dd gives no certified controller on them unregularised). AC4's
 # poles lie within 2e-4 of z = 1; HE1 has D21 = 0. Measured, the Riccati route's norm against the
-# reference: +2.0e-4 to +2.5e-4 (AC4, HE1, AC7, NN2: it builds at 1.0002 x its edge), +1.4e-4 (DIS1),
-# -3.3e-5 (PSM). Bound: 0.5% either way (the reference is an upper bound on the optimum, not the optimum).
+# reference: within 3e-4 either way (AC4 -9e-4: below sb10dd's own level). Bound: 0.5% either way (the
+# reference is an upper bound on the optimum, not the optimum).
 COMPLEIB_REFERENCE = {"AC4": 0.0, "HE1": 0.0, "AC7": 0.0, "NN2": 0.0, "DIS1": 1e-3, "PSM": 1e-3}
 
 
